@@ -1,0 +1,22 @@
+//! rtarm controller: the adaptive task-space law of Tatlicioglu et al. (2009)
+//! with least-squares estimation and the null-space joint-limit sub-task.
+//!
+//! [`Controller`] is a plain struct: `step(t, state) -> torque`, no I/O.
+
+pub mod config;
+pub mod controller;
+pub mod projection;
+pub mod trajectory;
+
+pub use config::{ConfigError, ControllerConfig, EstimatorConfig, Gains, Gamma0, TrajectoryConfig};
+pub use controller::{ArmState, ControlFault, Controller, StepOutput, Telemetry};
+pub use projection::{ConsistentSet, ProjectionFault};
+
+/// Errors building a controller.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("initial estimate: {0}")]
+    Initial(#[from] ControlFault),
+}

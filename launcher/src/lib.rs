@@ -1,0 +1,5 @@
+//! The rtarm command line's library: scenario files, the in-process closed
+//! loop, summaries and figures.
+
+pub mod runner;
+pub mod scenario;
