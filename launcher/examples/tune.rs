@@ -25,12 +25,15 @@ fn main() -> anyhow::Result<()> {
     let (mut proj, mut steps, mut maxsteps) = (0u64, 0u64, 0u32);
     let (mut viol, mut min_margin, mut min_beta, mut sum_beta, mut nb) = (0u64, f64::INFINITY, f64::INFINITY, 0.0, 0u64);
     let l = s.controller.limits;
+    let y0 = tr.samples[0].telemetry.y; let (mut pmax, mut ydev) = (0.0f64, 0.0f64);
     for smp in &tr.samples {
         let tt = smp.telemetry.t_s;
         let e = smp.telemetry.e.norm();
         if e > max_all { max_all = e; t_max = tt; }
         if tt >= s.duration_s - 10.0 { max_late = max_late.max(e); }
         if smp.telemetry.projection_active { proj += 1; steps += smp.telemetry.projection_newton_steps as u64; maxsteps = maxsteps.max(smp.telemetry.projection_newton_steps); }
+        if tt <= 2.0 { pmax = pmax.max(smp.telemetry.p.norm()); }
+        if tt <= 0.5 { ydev = ydev.max((smp.telemetry.y - y0 * (-s.controller.gains.sigma2 * tt).exp()).norm()); }
         let th = smp.plant.theta;
         if (0..3).any(|i| th[i] < l.min_rad[i] - 1e-6 || th[i] > l.max_rad[i] + 1e-6) { viol += 1; }
         if tt >= 1.0 { min_margin = min_margin.min(l.min_margin(&th)); min_beta = min_beta.min(smp.telemetry.beta); sum_beta += smp.telemetry.beta; nb += 1; }
@@ -41,6 +44,7 @@ fn main() -> anyhow::Result<()> {
     println!("{} ticks {:?} fault {:?}", tr.samples.len(), el, tr.fault.map(|f| f.to_string()));
     println!("max|e| {:.2} mm at {:.2} s; last10 {:.3} mm; final {:.4} mm", max_all * 1e3, t_max, max_late * 1e3, last.telemetry.e.norm() * 1e3);
     println!("viol {viol} min_margin {:.4} min_beta {:.4} mean_beta {:.3} | proj {proj} mean steps {:.1} max {maxsteps} | phi rel err {:.3}", min_margin, min_beta, sum_beta / nb.max(1) as f64, steps as f64 / proj.max(1) as f64, rel);
+    println!("max|p| [0,2s] {pmax:.3e}  max ydev [0,0.5s] {ydev:.3e}");
     println!("phi_hat {:.4?}", ph.as_slice());
     Ok(())
 }
