@@ -1,0 +1,273 @@
+//! Runs the built `rtarm` binary on short scenarios and checks what it writes.
+//! Every test works in its own directory under the system temp dir, removed at the end.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+const RTARM: &str = env!("CARGO_BIN_EXE_rtarm");
+const PNG_MAGIC: &[u8] = b"\x89PNG\r\n\x1a\n";
+
+/// A fresh directory, removed on drop (also when the test fails).
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(test: &str) -> TempDir {
+        static NEXT: AtomicUsize = AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, Ordering::SeqCst);
+        let dir = std::env::temp_dir().join(format!("rtarm-cli-{}-{test}-{n}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn paper_scenario(file: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios").join(file);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// `text` with exactly one occurrence of `from` replaced.
+fn replace_once(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "expected one {from:?} in the scenario file");
+    text.replacen(from, to, 1)
+}
+
+/// A paper scenario renamed to `name` and shortened to 2 s, written into `dir`.
+fn short_scenario(dir: &Path, file: &str, name: &str) -> PathBuf {
+    let base = file.trim_end_matches(".toml");
+    let text = paper_scenario(file);
+    let text = replace_once(&text, &format!("name = \"{base}\""), &format!("name = \"{name}\""));
+    let text = replace_once(&text, "duration-s = 45.0", "duration-s = 2.0");
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn rtarm(args: &[&std::ffi::OsStr]) -> Output {
+    let out = Command::new(RTARM).args(args).env_remove("RUST_LOG").output().expect("cannot start rtarm");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "rtarm panicked:\n{stderr}");
+    out
+}
+
+fn run(scenarios: &[&Path], out_dir: &Path) -> Output {
+    let mut args: Vec<&std::ffi::OsStr> = vec!["run".as_ref()];
+    for s in scenarios {
+        args.push("--scenario".as_ref());
+        args.push(s.as_os_str());
+    }
+    args.push("--out".as_ref());
+    args.push(out_dir.as_os_str());
+    rtarm(&args)
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn read_summary(dir: &Path) -> Value {
+    let path = dir.join("summary.json");
+    let body = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&body).unwrap()
+}
+
+fn assert_png(path: &Path) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(bytes.len() > PNG_MAGIC.len() + 1000, "{} is nearly empty ({} bytes)", path.display(), bytes.len());
+    assert!(bytes.starts_with(PNG_MAGIC), "{} is not a PNG", path.display());
+}
+
+const FIELDS: [&str; 21] = [
+    "scenario",
+    "k_s",
+    "duration_s",
+    "ticks",
+    "completed",
+    "fault",
+    "min_beta",
+    "joint_limit_violation_ticks",
+    "joint_limit_violation_ticks_per_joint",
+    "max_tracking_error_m",
+    "max_tracking_error_last_10s_m",
+    "final_tracking_error_m",
+    "min_beta_after_1s",
+    "mean_beta_after_1s",
+    "min_joint_margin_after_1s_rad",
+    "phi_hat_final",
+    "phi_true",
+    "phi_hat_rel_error_final",
+    "projection_active_ticks",
+    "max_projection_newton_steps",
+    "ticks_planned",
+];
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("{key} is not a number: {}", v[key]))
+}
+
+#[test]
+fn short_ks2_run_writes_a_sensible_summary_and_all_figures() {
+    let tmp = TempDir::new("ks2");
+    let name = format!("cli-ks2-{}", std::process::id());
+    let scenario = short_scenario(tmp.path(), "paper-ks2.toml", &name);
+    let out_dir = tmp.path().join("out");
+    let out = run(&[&scenario], &out_dir);
+    assert_eq!(out.status.code(), Some(0), "stdout:\n{}\nstderr:\n{}", text(&out.stdout), text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains(&name) && stdout.contains("2001 of 2001 ticks"), "{stdout}");
+
+    let dir = out_dir.join(&name);
+    let s = read_summary(&dir);
+    for key in FIELDS {
+        assert!(s.get(key).is_some(), "summary.json lacks {key}: {s}");
+    }
+    assert_eq!(s["scenario"], name.as_str());
+    assert_eq!(f(&s, "k_s"), 2.0);
+    assert_eq!(s["ticks"], 2001);
+    assert_eq!(s["ticks_planned"], 2001);
+    assert_eq!(s["completed"], true);
+    assert!(s["fault"].is_null());
+    assert!((f(&s, "duration_s") - 2.0).abs() < 1e-9);
+    // x_d(t0) = x(t0), so the error starts at 0 and stays within the transient seen at 1 kHz (cm).
+    let max_e = f(&s, "max_tracking_error_m");
+    assert!(max_e > 0.0 && max_e < 0.1, "max ||e|| = {max_e}");
+    assert!(f(&s, "max_tracking_error_last_10s_m") <= max_e);
+    assert!(f(&s, "final_tracking_error_m") <= max_e);
+    // beta(theta(t0)) = 0 (Section 7), so min beta <= 0 ... and positive once the sub-task acts.
+    assert!(f(&s, "min_beta") <= 1e-9);
+    assert!(f(&s, "min_beta_after_1s") > 0.0);
+    assert!(f(&s, "mean_beta_after_1s") >= f(&s, "min_beta_after_1s"));
+    assert!(f(&s, "min_joint_margin_after_1s_rad") > 0.0);
+    assert_eq!(s["joint_limit_violation_ticks"], 0);
+    assert_eq!(s["joint_limit_violation_ticks_per_joint"], serde_json::json!([0, 0, 0]));
+    let phi_true: Vec<f64> = s["phi_true"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let paper = [1.2746, 0.39464, 0.0512, 0.4752, 0.128, 0.1152, 8.0, 8.0, 8.0];
+    for (a, b) in phi_true.iter().zip(paper) {
+        assert!((a - b).abs() < 1e-4, "phi_true {phi_true:?}");
+    }
+    assert_eq!(s["phi_hat_final"].as_array().unwrap().len(), 9);
+    let rel = f(&s, "phi_hat_rel_error_final");
+    assert!((0.0..1.0).contains(&rel), "relative phi_hat error {rel}");
+    assert!(s["projection_active_ticks"].as_u64().unwrap() <= 2001);
+    assert!(s["max_projection_newton_steps"].as_u64().is_some());
+
+    for png in ["fig1_task_path.png", "fig2_beta.png", "fig3_tracking_error.png", "fig4_phi_hat.png", "fig5_joints.png"]
+    {
+        assert_png(&dir.join(png));
+    }
+    assert!(!dir.join("fig6_beta_ks0.png").exists(), "k_s = 2 draws beta as Fig. 2");
+}
+
+#[test]
+fn ks0_run_draws_fig6_and_both_runs_are_compared() {
+    let tmp = TempDir::new("pair");
+    let pid = std::process::id();
+    let (ks2, ks0) = (format!("cli-pair-ks2-{pid}"), format!("cli-pair-ks0-{pid}"));
+    let on = short_scenario(tmp.path(), "paper-ks2.toml", &ks2);
+    let off = short_scenario(tmp.path(), "paper-ks0.toml", &ks0);
+    let out_dir = tmp.path().join("out");
+    let out = run(&[&on, &off], &out_dir);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "stdout:\n{stdout}\nstderr:\n{}", text(&out.stderr));
+    assert!(stdout.contains("sub-task effect: min joint margin after 1 s ks2="), "{stdout}");
+    assert!(stdout.contains("vs ks0=") && stdout.contains("mean beta after 1 s"), "{stdout}");
+
+    let dir = out_dir.join(&ks0);
+    assert_eq!(f(&read_summary(&dir), "k_s"), 0.0);
+    for png in
+        ["fig1_task_path.png", "fig6_beta_ks0.png", "fig3_tracking_error.png", "fig4_phi_hat.png", "fig5_joints.png"]
+    {
+        assert_png(&dir.join(png));
+    }
+    assert!(!dir.join("fig2_beta.png").exists(), "k_s = 0 draws beta as Fig. 6");
+    assert_eq!(read_summary(&out_dir.join(&ks2))["completed"], true);
+}
+
+#[test]
+fn negative_sigma1_is_rejected_naming_field_and_value() {
+    let tmp = TempDir::new("sigma1");
+    let text_in = replace_once(&paper_scenario("paper-ks2.toml"), "sigma1 = 4.0", "sigma1 = -1");
+    let path = tmp.path().join("bad.toml");
+    std::fs::write(&path, text_in).unwrap();
+    let out = run(&[&path], &tmp.path().join("out"));
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    assert!(stderr.contains("gains.sigma1") && stderr.contains("-1"), "stderr:\n{stderr}");
+    assert!(stderr.contains("bad.toml"), "the message names the file:\n{stderr}");
+    assert!(!tmp.path().join("out").exists(), "nothing is run or written for an invalid scenario");
+}
+
+#[test]
+fn unknown_key_is_rejected_naming_the_key() {
+    let tmp = TempDir::new("unknown");
+    let text_in = replace_once(&paper_scenario("paper-ks2.toml"), "sigma1 = 4.0", "sigma1 = 4.0\nsigma3 = 1.0");
+    let path = tmp.path().join("typo.toml");
+    std::fs::write(&path, text_in).unwrap();
+    let out = run(&[&path], &tmp.path().join("out"));
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    assert!(stderr.contains("unknown field") && stderr.contains("sigma3"), "stderr:\n{stderr}");
+}
+
+#[test]
+fn missing_scenario_file_is_an_error_not_a_panic() {
+    let tmp = TempDir::new("missing");
+    let path = tmp.path().join("no-such-scenario.toml");
+    let out = run(&[&path], &tmp.path().join("out"));
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    assert!(stderr.contains("no-such-scenario.toml"), "stderr:\n{stderr}");
+}
+
+#[test]
+fn fault_at_the_first_tick_still_writes_summary_and_figures_and_exits_2() {
+    // A stretched arm (theta2 = theta3 = 0) is a kinematic singularity: the controller
+    // refuses the first tick (Remark 2).
+    let tmp = TempDir::new("fault");
+    let name = format!("cli-fault-{}", std::process::id());
+    let path = short_scenario(tmp.path(), "paper-ks2.toml", &name);
+    let body = replace_once(
+        &std::fs::read_to_string(&path).unwrap(),
+        "theta-rad = [0.5, 0.5, 3.3]",
+        "theta-rad = [1.0, 0.0, 0.0]",
+    );
+    std::fs::write(&path, body).unwrap();
+    let out_dir = tmp.path().join("out");
+    let out = run(&[&path], &out_dir);
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(2), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stdout.contains("FAULT: controller fault"), "{stdout}");
+    assert!(stderr.contains("ended early"), "{stderr}");
+
+    let dir = out_dir.join(&name);
+    let s = read_summary(&dir);
+    assert_eq!(s["completed"], false);
+    assert!(s["fault"].as_str().unwrap().contains("singularity"), "{}", s["fault"]);
+    assert_eq!(s["ticks"], 0);
+    assert!(s["min_beta_after_1s"].is_null());
+    for png in ["fig1_task_path.png", "fig2_beta.png", "fig3_tracking_error.png", "fig4_phi_hat.png", "fig5_joints.png"]
+    {
+        assert_png(&dir.join(png));
+    }
+}
+
+#[test]
+fn usage_error_exits_1_and_help_documents_the_exit_status() {
+    let out = rtarm(&["run".as_ref(), "--no-such-flag".as_ref()]);
+    assert_eq!(out.status.code(), Some(1));
+    let help = rtarm(&["run".as_ref(), "--help".as_ref()]);
+    assert_eq!(help.status.code(), Some(0));
+    let help = text(&help.stdout);
+    assert!(help.contains("Exit status") && help.contains("2  at least one scenario ended early"), "{help}");
+}
