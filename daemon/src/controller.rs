@@ -17,7 +17,7 @@ use crate::projection::{ConsistentSet, ProjectionFault};
 use crate::trajectory::Trajectory;
 use nalgebra::Cholesky;
 use rtarm_model::{
-    dynamics::Basis, ArmGeometry, JointLimits, MatN, MatNP, MatNQ, MatPQ, MatQ, ParamMap, VecM, VecN, VecP, VecQ, N,
+    dynamics::Basis, ArmGeometry, JointLimits, MatN, MatNP, MatNQ, MatPQ, MatQ, ParamMap, VecM, VecN, VecP, VecQ,
 };
 
 /// Measured state of the arm at one tick (what the plant or a driver reports).
@@ -163,8 +163,8 @@ impl Controller {
         &self.map
     }
 
-    /// Filtered regressor Y_f at the last tick (Appendix B, controller-notes 2) needs the
-    /// current theta_dot; exposed for tests through [`Controller::filtered`].
+    /// (Y_f, tau_f) of the last tick (Appendix B with controller-notes 2, Eq. 32), given
+    /// that tick's theta and theta_dot (Y_f = P + alpha M_j theta_dot). For tests and telemetry.
     pub fn filtered(&self, theta: &VecN, theta_dot: &VecN) -> (MatNP, VecN) {
         let b = Basis::at(theta);
         (self.p_filter + b.m_theta_dot(theta_dot) * self.cfg.gains.alpha, self.tau_f)
@@ -340,5 +340,3 @@ fn initial_information(gamma0: &Gamma0, l: &MatPQ) -> MatQ {
     }
 }
 
-#[allow(dead_code)]
-const _: () = assert!(N == 3);

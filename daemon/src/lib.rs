@@ -3,6 +3,9 @@
 //!
 //! [`Controller`] is a plain struct: `step(t, state) -> torque`, no I/O.
 
+// `!(a > b)` is used on purpose: it is also true when a value is NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod config;
 pub mod controller;
 pub mod projection;

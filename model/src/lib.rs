@@ -9,6 +9,9 @@
 //!
 //! Where `controller-notes.md` corrects the printed paper, the comment says so.
 
+// `!(a > b)` is used on purpose: it is also true when a value is NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod dynamics;
 pub mod kinematics;
 pub mod params;

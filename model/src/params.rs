@@ -11,7 +11,7 @@
 //! ```
 //!
 //! and, from the Lagrangian of the chain (checked against Newton-Euler in
-//! `tests/newton_euler.rs`):
+//! `model/tests/dynamics.rs`):
 //!
 //! ```text
 //! phi1 = J1 + l1^2 m2 + J2 + (l1^2 + l2^2) m3 + J3
