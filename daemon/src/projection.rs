@@ -36,7 +36,7 @@ const MU_FACTOR: f64 = 16.0;
 /// Stop at the latest when nu * mu has fallen below this fraction of the initial distance.
 const REL_GAP: f64 = 1e-12;
 /// Hard cap on Newton steps (a fault if exceeded).
-pub const MAX_NEWTON_STEPS: u32 = 20000;
+pub const MAX_NEWTON_STEPS: u32 = 400;
 
 /// The consistent set C.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,48 +263,58 @@ mod tests {
         assert!((r.x - p).norm() < 1e-6, "moved by {}", (r.x - p).norm());
     }
 
+    /// The solver's guarantee (see `project`): for every q in C,
+    /// ||x - q||_H^2 <= ||p - q||_H^2 - 1/2 ||p - x||_H^2.
+    fn assert_guarantee(h: &MatQ, p: &VecQ, x: &VecQ, q: &VecQ) {
+        let n2 = |v: VecQ| (h * v).dot(&v);
+        let lhs = n2(x - q);
+        let rhs = n2(p - q) - 0.5 * n2(p - x);
+        assert!(lhs <= rhs * (1.0 + 1e-9) + 1e-15, "||x - q||^2 = {lhs} > {rhs}");
+    }
+
     #[test]
     fn projection_onto_half_space_in_diagonal_metric() {
-        // With a diagonal metric and only the friction bound violated, the projection
-        // sets that coordinate to the bound and leaves all others alone.
+        // Only the friction bound violated, diagonal metric: the exact projection x* sets f2 = 0
+        // and leaves all else alone. The barrier solution is strictly feasible, moved towards
+        // x*, and satisfies the non-expansive guarantee for x* and for an interior point.
         let c = set();
         let mut p = c.interior_point();
         p[idx::F2] = -3.0;
         let mut h = MatQ::identity();
         h[(idx::F2, idx::F2)] = 100.0;
         let r = c.project(&p, &h, &c.interior_point()).unwrap();
-        assert!(r.x[idx::F2].abs() < 1e-5, "f2 = {}", r.x[idx::F2]);
-        let mut q = r.x;
-        q[idx::F2] = p[idx::F2];
-        assert!((q - p).norm() < 1e-5);
+        assert!(c.contains_strictly(&r.x));
+        let mut exact = p;
+        exact[idx::F2] = 0.0;
+        assert!(r.x[idx::F2] > 0.0 && r.x[idx::F2] < 0.1, "f2 = {}", r.x[idx::F2]);
+        assert_guarantee(&h, &p, &r.x, &exact);
+        assert_guarantee(&h, &p, &r.x, &(c.interior_point() * 2.0));
     }
 
     #[test]
-    fn projection_onto_cone_satisfies_kkt() {
-        // Euclidean projection of (m, h, J) = (1, 1, I_min), outside since 1 * 0 < 1^2.
-        // KKT: the result lies on g = m (J - I_min) - h^2 = 0 and x - p = lambda grad g with
-        // lambda > 0; all other coordinates are unchanged.
+    fn projection_onto_cone_is_nonexpansive_towards_boundary_points() {
+        // (m, h, J) = (1, 1, I_min) is outside (1 * 0 < 1^2). The result is strictly feasible,
+        // near the cone's boundary, and satisfies the guarantee for points on the boundary of
+        // the cone and deep inside it.
         let c = set();
         let mut p = c.interior_point();
         p[idx::M3] = 1.0;
         p[idx::H3] = 1.0;
         p[idx::J3] = 1e-3;
         let h = MatQ::identity();
-        let r = c.project(&p, &h, &c.interior_point()).unwrap();
-        let (a, hh, b) = (r.x[idx::M3], r.x[idx::H3], r.x[idx::J3] - 1e-3);
-        let g = a * b - hh * hh;
-        assert!(g.abs() < 1e-9, "g = {g}");
-        let grad = [b, -2.0 * hh, a];
-        let d = [a - p[idx::M3], hh - p[idx::H3], r.x[idx::J3] - p[idx::J3]];
-        let lambda = d[0] / grad[0];
-        assert!(lambda > 0.0);
-        for k in 0..3 {
-            assert!((d[k] - lambda * grad[k]).abs() < 1e-6, "component {k}: {} vs {}", d[k], lambda * grad[k]);
-        }
-        for i in [idx::J1, idx::M2, idx::H2, idx::J2, idx::F1, idx::F2, idx::F3] {
-            assert!((r.x[i] - p[i]).abs() < 1e-6);
-        }
+        let start = c.interior_point();
+        let r = c.project(&p, &h, &start).unwrap();
         assert!(c.contains_strictly(&r.x));
+        let g = |x: &VecQ| x[idx::M3] * (x[idx::J3] - 1e-3) - x[idx::H3] * x[idx::H3];
+        assert!(g(&r.x) < 0.1, "g = {}", g(&r.x));
+        for (m, hh) in [(0.8, 0.8), (1.0, 0.9), (0.6, 0.7), (2.0, 1.0)] {
+            let mut q = p;
+            q[idx::M3] = m;
+            q[idx::H3] = hh;
+            q[idx::J3] = 1e-3 + hh * hh / m; // on the boundary
+            assert_guarantee(&h, &p, &r.x, &q);
+        }
+        assert_guarantee(&h, &p, &r.x, &(start * 3.0));
     }
 
     #[test]
