@@ -183,33 +183,37 @@ impl Controller {
         // Pdot = -alpha P + alpha (A - Bdot thetadot - alpha M_j thetadot).
         let p_input = (basis.regressor_drift(theta_dot) - m_td * alpha) * alpha;
 
-        let first = self.trajectory.is_none();
-        if first {
-            if !t_s.is_finite() {
-                return Err(ControlFault::TimeNotAdvancing);
+        let traj = match self.trajectory {
+            None => {
+                if !t_s.is_finite() {
+                    return Err(ControlFault::TimeNotAdvancing);
+                }
+                self.t0_s = t_s;
+                // x_d(t0) = x(t0) unless configured (controller-notes 8).
+                let start = self.cfg.trajectory.start_m.map(VecM::from).unwrap_or(state.x);
+                let traj = Trajectory::new(&self.cfg.trajectory, start);
+                self.trajectory = Some(traj);
+                // P(t0) = -alpha M_j(theta(t0)) thetadot(t0), so Y_f(t0) = 0 (Eq. 31); tau_f(t0) = 0 (Eq. 32).
+                self.p_filter = -m_td * alpha;
+                self.tau_f = VecN::zeros();
+                traj
             }
-            self.t0_s = t_s;
-            // x_d(t0) = x(t0) unless configured (controller-notes 8).
-            let start = self.cfg.trajectory.start_m.map(VecM::from).unwrap_or(state.x);
-            self.trajectory = Some(Trajectory::new(&self.cfg.trajectory, start));
-            // P(t0) = -alpha M_j(theta(t0)) thetadot(t0), so Y_f(t0) = 0 (Eq. 31); tau_f(t0) = 0 (Eq. 32).
-            self.p_filter = -m_td * alpha;
-            self.tau_f = VecN::zeros();
-        } else {
-            let dt = t_s - self.t_prev_s;
-            if !(dt > 0.0 && dt.is_finite()) {
-                return Err(ControlFault::TimeNotAdvancing);
+            Some(traj) => {
+                let dt = t_s - self.t_prev_s;
+                if !(dt > 0.0 && dt.is_finite()) {
+                    return Err(ControlFault::TimeNotAdvancing);
+                }
+                let decay = (-alpha * dt).exp();
+                // Exact discretisation of Pdot = -alpha P + u(t), u linear between ticks:
+                // P+ = E P + (c0 - c1) u_prev + c1 u, c0 = (1 - E)/alpha, c1 = 1/alpha - (1 - E)/(alpha^2 dt).
+                let c0 = (1.0 - decay) / alpha;
+                let c1 = 1.0 / alpha - (1.0 - decay) / (alpha * alpha * dt);
+                self.p_filter = self.p_filter * decay + self.p_input_prev * (c0 - c1) + p_input * c1;
+                // Eq. (32) with tau held over the period: exact.
+                self.tau_f = self.tau_f * decay + self.tau_prev * (1.0 - decay);
+                traj
             }
-            let decay = (-alpha * dt).exp();
-            // Exact discretisation of Pdot = -alpha P + u(t), u linear between ticks:
-            // P+ = E P + (c0 - c1) u_prev + c1 u, c0 = (1 - E)/alpha, c1 = 1/alpha - (1 - E)/(alpha^2 dt).
-            let c0 = (1.0 - decay) / alpha;
-            let c1 = 1.0 / alpha - (1.0 - decay) / (alpha * alpha * dt);
-            self.p_filter = self.p_filter * decay + self.p_input_prev * (c0 - c1) + p_input * c1;
-            // Eq. (32) with tau held over the period: exact.
-            self.tau_f = self.tau_f * decay + self.tau_prev * (1.0 - decay);
-        }
-        let traj = self.trajectory.expect("set above");
+        };
         // Y_f = P + alpha M_j thetadot (controller-notes 2).
         let y_f: MatNP = self.p_filter + m_td * alpha;
 
