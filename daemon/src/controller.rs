@@ -17,7 +17,7 @@ use crate::projection::{ConsistentSet, ProjectionFault};
 use crate::trajectory::Trajectory;
 use nalgebra::Cholesky;
 use rtarm_model::{
-    dynamics::Basis, ArmGeometry, JointLimits, MatN, MatNP, MatNQ, MatPQ, MatQ, ParamMap, VecM, VecN, VecP, VecQ,
+    dynamics::Basis, MatN, MatNP, MatNQ, MatPQ, MatQ, ParamMap, VecM, VecN, VecP, VecQ,
 };
 
 /// Measured state of the arm at one tick (what the plant or a driver reports).
@@ -82,8 +82,6 @@ pub struct StepOutput {
 #[derive(Debug, Clone)]
 pub struct Controller {
     cfg: ControllerConfig,
-    geometry: ArmGeometry,
-    limits: JointLimits,
     map: ParamMap,
     set: ConsistentSet,
     period_s: f64,
@@ -118,8 +116,6 @@ impl Controller {
             set.project(&psi0, &gamma_inv, &set.interior_point()).map_err(ControlFault::Projection)?.x
         };
         Ok(Controller {
-            geometry: cfg.geometry,
-            limits: cfg.limits,
             map,
             set,
             period_s: cfg.period_s(),
@@ -176,7 +172,7 @@ impl Controller {
         let g = self.cfg.gains;
         let alpha = g.alpha;
         let (theta, theta_dot) = (&state.theta, &state.theta_dot);
-        let kin = self.geometry.kinematics(theta, theta_dot).ok_or(ControlFault::KinematicSingularity)?;
+        let kin = self.cfg.geometry.kinematics(theta, theta_dot).ok_or(ControlFault::KinematicSingularity)?;
         let basis = Basis::at(theta);
         let m_td = basis.m_theta_dot(theta_dot);
         // Filter input of Appendix B for general alpha (controller-notes 2):
@@ -245,7 +241,7 @@ impl Controller {
         let phi_hat_dot: VecP = self.map.l * ((psi_next - self.psi_hat) / t_step);
 
         // Sub-task, Eqs. (56)-(60).
-        let st = self.limits.subtask(theta, g.k_y);
+        let st = self.cfg.limits.subtask(theta, g.k_y);
         // Eq. (60): g = -k_s J_s^T y_a.
         let g_vec: VecN = st.j_s * (-g.k_s * st.y_a);
         // gdot = -k_s (d/dt J_s^T y_a + J_s^T ydot_a), d/dt J_s^T = H(y_a) thetadot, ydot_a = J_s thetadot (Eq. 57).
