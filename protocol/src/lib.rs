@@ -1,10 +1,20 @@
-//! The rtarm wire contract.
+//! The rtarm wire contract: the messages that travel between the controller
+//! (`rtarm-daemon`) and the plant (`rtarm-plant-sim` or a hardware driver), the
+//! service names, the service settings and the protocol version.
 //!
-//! This crate is a leaf: the controller (`rtarm-daemon`), the plant simulator
-//! (`rtarm-plant-sim`) and any hardware driver agree on these dimensions. The
-//! message types and service names that travel over iceoryx2 are added here
-//! when the two-process system lands; the dimensions are fixed now so that the
-//! mathematics and the wire use the same constants.
+//! Every message is `#[repr(C)]`, holds only integers, `f64` and fixed-size arrays
+//! of them (no pointers, no heap), and is sent zero-copy over iceoryx2. The sizes
+//! follow from [`N_JOINTS`], [`N_TASK`] and [`N_PARAMS`]: an arm with more joints is
+//! a change of these constants (and a [`PROTOCOL_VERSION`] bump), not a rewrite.
+//!
+//! This crate does no I/O. `docs/protocol.md` is the prose form of this file for
+//! driver authors; `tests/layout.rs` pins every offset and size.
+
+mod messages;
+mod names;
+
+pub use messages::*;
+pub use names::*;
 
 /// Number of joints of the arm (the planar 3-joint arm of Section 7 of the paper).
 pub const N_JOINTS: usize = 3;
@@ -14,3 +24,9 @@ pub const N_TASK: usize = 2;
 
 /// Number of dynamic parameters phi of Eq. (68): six inertial, three viscous friction.
 pub const N_PARAMS: usize = 9;
+
+/// Version of the wire contract. Bumped whenever a message's layout, a field's
+/// meaning, a service name or a service setting changes; `tests/layout.rs` fails
+/// when a layout changes without a bump. A receiver rejects a message whose
+/// version differs from its own.
+pub const PROTOCOL_VERSION: u32 = 1;

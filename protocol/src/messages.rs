@@ -1,0 +1,179 @@
+//! The three messages of the contract.
+
+use crate::{N_JOINTS, N_PARAMS, N_TASK};
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+use serde_big_array::BigArray;
+
+/// Common first field of every message.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rtarm::Header")]
+pub struct Header {
+    /// [`crate::PROTOCOL_VERSION`] of the sender.
+    pub protocol_version: u32,
+    /// [`crate::instance_id`] of the sender's instance prefix: a message that
+    /// reaches another robot's services is detected, not obeyed.
+    pub instance_id: u32,
+    /// Sequence number of the message on its service, starting at 0 and
+    /// incremented by exactly one per message.
+    pub seq: u64,
+    /// The sender's `CLOCK_MONOTONIC` at publication, in nanoseconds.
+    pub stamp_ns: u64,
+}
+
+impl Header {
+    pub fn new(instance_id: u32, seq: u64, stamp_ns: u64) -> Self {
+        Self { protocol_version: crate::PROTOCOL_VERSION, instance_id, seq, stamp_ns }
+    }
+}
+
+/// Bits of [`JointState::status`].
+pub mod state_status {
+    /// The plant is applying its safe torque because the command for the previous
+    /// state did not arrive in time (watchdog).
+    pub const SAFE_TORQUE: u32 = 1 << 0;
+    /// Communication-lost fault latched; only a controller reset clears it.
+    pub const COMM_LOST: u32 = 1 << 1;
+    /// The integrator (or the hardware) reported a fault; the state is the last good one.
+    pub const PLANT_FAULT: u32 = 1 << 2;
+    /// The plant is shutting down: this is its last state, it will not wait for a command.
+    pub const SHUTDOWN: u32 = 1 << 3;
+}
+
+/// Joint and task-space state, published by the plant once per period.
+///
+/// In lockstep, state `seq = k` is answered by exactly one [`TorqueCommand`] with
+/// `state_seq = k`; the plant then integrates (or the hardware runs) one period
+/// with that torque and publishes state `k + 1`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rtarm::JointState")]
+pub struct JointState {
+    pub header: Header,
+    /// Plant time of this state, seconds (simulated time for the simulator).
+    pub t_s: f64,
+    /// [`state_status`] bits.
+    pub status: u32,
+    pub _reserved: u32,
+    /// Joint angles, rad.
+    pub theta: [f64; N_JOINTS],
+    /// Joint velocities, rad/s.
+    pub theta_dot: [f64; N_JOINTS],
+    /// Task-space (end-effector) position, m.
+    pub x: [f64; N_TASK],
+    /// Task-space velocity, m/s.
+    pub x_dot: [f64; N_TASK],
+}
+
+/// Values of [`TorqueCommand::mode`].
+pub mod command_mode {
+    /// Normal control: apply `tau`.
+    pub const CONTROL: u32 = 1;
+    /// The controller commands the safe state (its `tau` is zero); sent on a
+    /// controller fault and as the last command before the controller stops.
+    pub const SAFE: u32 = 2;
+}
+
+/// Bits of [`TorqueCommand::flags`].
+pub mod command_flags {
+    /// This is the controller's last command: it is shutting down.
+    pub const SHUTDOWN: u32 = 1 << 0;
+}
+
+/// Joint torque command, published by the controller in answer to one state.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rtarm::TorqueCommand")]
+pub struct TorqueCommand {
+    pub header: Header,
+    /// `header.seq` of the [`JointState`] this command answers.
+    pub state_seq: u64,
+    /// [`command_mode`] value.
+    pub mode: u32,
+    /// [`command_flags`] bits.
+    pub flags: u32,
+    /// Joint torques, N m.
+    pub tau: [f64; N_JOINTS],
+}
+
+/// Bits of [`Telemetry::flags`].
+pub mod telemetry_flags {
+    /// The Remark 4 projection changed this tick's least-squares step.
+    pub const PROJECTION_ACTIVE: u32 = 1 << 0;
+    /// This tick's deadline was missed (timer pacing).
+    pub const DEADLINE_MISSED: u32 = 1 << 1;
+    /// The command of this tick is the safe command (see `fault`).
+    pub const SAFE_COMMAND: u32 = 1 << 2;
+}
+
+/// Values of [`Telemetry::fault`] (0 = none).
+pub mod fault_code {
+    pub const NONE: u32 = 0;
+    /// The control law reported a fault (non-finite input or output, projection failure).
+    pub const CONTROL_LAW: u32 = 1;
+    /// A state arrived with a protocol version or instance id that is not ours.
+    pub const BAD_HEADER: u32 = 2;
+    /// The plant did not publish the expected state within the peer timeout.
+    pub const PEER_TIMEOUT: u32 = 3;
+    /// A state arrived out of sequence.
+    pub const BAD_SEQUENCE: u32 = 4;
+    /// The plant reported a fault in its status bits.
+    pub const PLANT_FAULT: u32 = 5;
+}
+
+/// Per-tick telemetry of the controller: the state it saw, the torque it sent,
+/// the internal signals of the control law, timing and faults. Self-contained:
+/// a log of these messages is enough to draw Figs. 1-6.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("rtarm::Telemetry")]
+pub struct Telemetry {
+    /// `seq` is the controller's tick count (one message per tick).
+    pub header: Header,
+    /// `header.seq` of the state this tick answered.
+    pub state_seq: u64,
+    /// Controller time of this tick, s (`state_seq` times the period).
+    pub t_s: f64,
+    /// The state the tick used (copied from the [`JointState`]).
+    pub state_t_s: f64,
+    pub theta: [f64; N_JOINTS],
+    pub theta_dot: [f64; N_JOINTS],
+    pub x: [f64; N_TASK],
+    pub x_dot: [f64; N_TASK],
+    /// Torque sent, N m.
+    pub tau: [f64; N_JOINTS],
+    /// Desired task-space position x_d(t), m.
+    pub x_d: [f64; N_TASK],
+    /// Tracking error e = x_d - x, Eq. (17), m.
+    pub e: [f64; N_TASK],
+    /// Sub-task objective beta(theta), Eq. (63).
+    pub beta: f64,
+    /// Sub-task potential y_a, Eq. (64).
+    pub y_a: f64,
+    /// Prediction error z, Eq. (33).
+    pub z: [f64; N_JOINTS],
+    /// Filtered task-space error y, Eq. (41).
+    pub y: [f64; N_TASK],
+    /// Null-space error p, Eq. (52).
+    pub p: [f64; N_JOINTS],
+    /// Parameter estimate used this tick.
+    #[serde(with = "BigArray")]
+    pub phi_hat: [f64; N_PARAMS],
+    /// Wake-up latency of this tick (actual - scheduled), ns; 0 unless timer pacing.
+    pub wake_latency_ns: i64,
+    /// Time from the state's arrival to the command's publication, ns.
+    pub compute_ns: u64,
+    /// Lockstep round trip of the previous tick: command published to the next
+    /// state received, ns (0 for the first tick).
+    pub round_trip_ns: u64,
+    /// Deadlines missed since start (timer pacing).
+    pub deadline_misses: u64,
+    /// Newton steps the projection took this tick.
+    pub projection_newton_steps: u32,
+    /// [`telemetry_flags`] bits.
+    pub flags: u32,
+    /// [`fault_code`] of this tick.
+    pub fault: u32,
+    pub _reserved: u32,
+}
