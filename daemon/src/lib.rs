@@ -9,6 +9,8 @@
 pub mod config;
 pub mod controller;
 pub mod projection;
+pub mod runtime;
+pub mod stats;
 pub mod trajectory;
 
 pub use config::{ConfigError, ControllerConfig, EstimatorConfig, Gains, Gamma0, TrajectoryConfig};

@@ -1,7 +1,10 @@
 //! The rtarm command line's library: scenario files, the in-process closed
 //! loop, summaries and figures.
 
+pub mod ipc_run;
+pub mod log_trace;
 pub mod plot;
 pub mod runner;
 pub mod scenario;
 pub mod summary;
+pub mod telemetry_log;

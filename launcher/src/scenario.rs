@@ -2,8 +2,7 @@
 //! one place with errors that name the field, the value and the bound.
 
 use rtarm_daemon::ControllerConfig;
-use rtarm_model::{ArmGeometry, LinkDataSet, N};
-use rtarm_plant_sim::IntegratorConfig;
+use rtarm_model::N;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -25,23 +24,7 @@ pub enum ScenarioError {
     BadName { name: String },
 }
 
-/// Initial state of the arm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "kebab-case")]
-pub struct InitialState {
-    pub theta_rad: [f64; N],
-    #[serde(default)]
-    pub theta_dot_rad_s: [f64; N],
-}
-
-/// The simulated plant: its true geometry and link data, and the integrator.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "kebab-case")]
-pub struct PlantConfig {
-    pub geometry: ArmGeometry,
-    pub links: LinkDataSet,
-    pub integrator: IntegratorConfig,
-}
+pub use rtarm_plant_sim::config::{InitialState, PlantConfig};
 
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -6,6 +6,9 @@
 use rtarm_model::{ArmGeometry, Dynamics, LinkDataSet, ParamMap, VecM, VecN, VecP};
 use serde::{Deserialize, Serialize};
 
+pub mod config;
+pub mod server;
+
 /// Errors of plant configuration.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {

@@ -1,0 +1,64 @@
+//! `rtarm-daemon`: the adaptive controller as a fixed-rate process over iceoryx2.
+//! Thin binary: flags, config, `runtime::run`, exit code.
+
+use clap::{ArgAction, Parser};
+use rtarm_daemon::runtime::{run, DaemonConfig, DaemonEnd, DaemonError};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Exit status: 0 stopped normally (run.ticks reached, plant shutdown, signal);
+/// 1 bad config, IPC setup failure or no plant; 2 the loop ended in a fault (the
+/// safe command was sent).
+#[derive(Parser, Debug)]
+#[command(name = "rtarm-daemon", version, about = "rtarm adaptive task-space controller over iceoryx2")]
+struct Cli {
+    /// Daemon config file (TOML): [ipc], [timing], [run], [controller].
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Stop after answering this many states (overrides run.ticks).
+    #[arg(long)]
+    ticks: Option<u64>,
+    /// -v info, -vv debug. Without -v, RUST_LOG applies (default: info).
+    #[arg(short, long, action = ArgAction::Count)]
+    verbose: u8,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    rtarm_ipc::logging::init(cli.verbose);
+    let mut cfg = match DaemonConfig::load(&cli.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("rtarm-daemon: error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    if let Some(t) = cli.ticks {
+        cfg.run.ticks = Some(t);
+    }
+    if let Err(e) = cfg.run.validate() {
+        eprintln!("rtarm-daemon: error: {e}");
+        return ExitCode::from(1);
+    }
+    if let Err(e) = rtarm_ipc::shutdown::install() {
+        eprintln!("rtarm-daemon: error: cannot install the signal handler: {e}");
+        return ExitCode::from(1);
+    }
+    match run(&cfg) {
+        Ok(r) => {
+            tracing::info!(end = ?r.end, ticks = r.ticks, deadline_misses = r.deadline_misses,
+                telemetry_undelivered = r.telemetry_undelivered, "daemon stopped");
+            match r.end {
+                DaemonEnd::Fault { fault, state_seq } => {
+                    eprintln!("rtarm-daemon: fault {fault} at state {state_seq}: safe command sent");
+                    ExitCode::from(2)
+                }
+                _ => ExitCode::SUCCESS,
+            }
+        }
+        Err(e @ DaemonError::NoPlant { .. }) | Err(e @ DaemonError::Ipc(_)) | Err(e @ DaemonError::Controller(_)) | Err(e @ DaemonError::Stats(_)) => {
+            eprintln!("rtarm-daemon: error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

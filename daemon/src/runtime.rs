@@ -1,0 +1,353 @@
+//! `rtarm-daemon`'s loop: the controller of [`crate::Controller`], unchanged,
+//! between an iceoryx2 state subscriber and a torque publisher.
+//!
+//! One tick: wait for the trigger (timer pacing: the absolute deadline
+//! t0 + k T; plant and fast pacing: the state's arrival), take state k, check
+//! its header and sequence number, run the control law, publish the torque that
+//! answers state k, publish telemetry. No allocation, lock or logging inside a
+//! tick; statistics leave the loop once a second through [`crate::stats`].
+
+use crate::config::ControllerConfig;
+use crate::controller::{ArmState, Controller, StepOutput};
+use crate::stats::{Reporter, Window};
+use iceoryx2::prelude::BackpressureStrategy;
+use rtarm_ipc::{clock, shutdown, Inbox, IpcConfig, Outbox, Pacing, PubSubSettings, Received, RunLimits, TimingConfig};
+use rtarm_model::{VecM, VecN};
+use rtarm_protocol::{
+    command_flags, command_mode, fault_code, state_status, telemetry_flags, Header, JointState, Telemetry,
+    TorqueCommand, PROTOCOL_VERSION,
+};
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// The `rtarm-daemon` config file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct DaemonConfig {
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    pub timing: TimingConfig,
+    #[serde(default)]
+    pub run: RunLimits,
+    pub controller: ControllerConfig,
+}
+
+/// Errors of the daemon config file.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonConfigError {
+    #[error("cannot read daemon config {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("daemon config {path} is malformed: {source}")]
+    Parse { path: String, source: toml::de::Error },
+    #[error("daemon config {path}: controller.{source}")]
+    Controller { path: String, source: crate::ConfigError },
+    #[error("daemon config {path}: {source}")]
+    Ipc { path: String, source: rtarm_ipc::IpcConfigError },
+}
+
+impl DaemonConfig {
+    pub fn load(path: &std::path::Path) -> Result<Self, DaemonConfigError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| DaemonConfigError::Io { path: p.clone(), source })?;
+        Self::parse(&text, &p)
+    }
+
+    pub fn parse(text: &str, origin: &str) -> Result<Self, DaemonConfigError> {
+        let path = || origin.to_string();
+        let cfg: Self = toml::from_str(text).map_err(|source| DaemonConfigError::Parse { path: path(), source })?;
+        cfg.validate().map_err(|e| match e {
+            ValidateError::Controller(source) => DaemonConfigError::Controller { path: path(), source },
+            ValidateError::Ipc(source) => DaemonConfigError::Ipc { path: path(), source },
+        })?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<(), ValidateError> {
+        self.controller.validate().map_err(ValidateError::Controller)?;
+        self.ipc.validate().map_err(ValidateError::Ipc)?;
+        self.timing.validate(rtarm_ipc::period_ns(self.controller.rate_hz)).map_err(ValidateError::Ipc)?;
+        self.run.validate().map_err(ValidateError::Ipc)?;
+        Ok(())
+    }
+}
+
+enum ValidateError {
+    Controller(crate::ConfigError),
+    Ipc(rtarm_ipc::IpcConfigError),
+}
+
+/// How the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DaemonEnd {
+    /// `run.ticks` states answered.
+    Completed,
+    /// The plant announced its shutdown (SHUTDOWN status bit).
+    PlantShutdown,
+    /// SIGINT/SIGTERM.
+    Signal,
+    /// A fault: the safe command was sent; `fault` is a [`fault_code`].
+    Fault { fault: u32, state_seq: u64 },
+}
+
+/// Summary of a daemon run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DaemonReport {
+    pub end: DaemonEnd,
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    /// Telemetry messages that reached no subscriber although one was connected
+    /// at start (discard back-pressure).
+    pub telemetry_undelivered: u64,
+}
+
+/// Errors that prevent the loop from running at all.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Ipc(#[from] rtarm_ipc::IpcError),
+    #[error("controller: {0}")]
+    Controller(#[from] crate::Error),
+    #[error("no plant state on {service} within {timeout_ms} ms")]
+    NoPlant { service: String, timeout_ms: u64 },
+    #[error("cannot start the statistics thread: {0}")]
+    Stats(std::io::Error),
+}
+
+/// Copies a state message into the control law's input (the one conversion point).
+pub fn arm_state(m: &JointState) -> ArmState {
+    ArmState {
+        theta: VecN::from(m.theta),
+        theta_dot: VecN::from(m.theta_dot),
+        x: VecM::from(m.x),
+        x_dot: VecM::from(m.x_dot),
+    }
+}
+
+/// The telemetry message of one tick (everything but the timing fields).
+pub fn telemetry_message(instance_id: u32, tick: u64, state: &JointState, out: &StepOutput) -> Telemetry {
+    let t = &out.telemetry;
+    let mut m = Telemetry {
+        header: Header::new(instance_id, tick, 0),
+        state_seq: state.header.seq,
+        t_s: t.t_s,
+        state_t_s: state.t_s,
+        theta: state.theta,
+        theta_dot: state.theta_dot,
+        x: state.x,
+        x_dot: state.x_dot,
+        beta: t.beta,
+        y_a: t.y_a,
+        projection_newton_steps: t.projection_newton_steps,
+        flags: if t.projection_active { telemetry_flags::PROJECTION_ACTIVE } else { 0 },
+        ..Telemetry::default()
+    };
+    m.tau.copy_from_slice(out.tau.as_slice());
+    m.x_d.copy_from_slice(t.x_d.as_slice());
+    m.e.copy_from_slice(t.e.as_slice());
+    m.z.copy_from_slice(t.z.as_slice());
+    m.y.copy_from_slice(t.y.as_slice());
+    m.p.copy_from_slice(t.p.as_slice());
+    m.phi_hat.copy_from_slice(t.phi_hat.as_slice());
+    m
+}
+
+/// Runs the loop until `run.ticks`, the plant's shutdown, a signal or a fault.
+pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
+    let instance = cfg.ipc.validate().map_err(|e| {
+        DaemonError::Ipc(rtarm_ipc::IpcError::Setup { what: "use the ipc config".into(), detail: e.to_string() })
+    })?;
+    let id = instance.id();
+    let t = cfg.timing;
+    let period_ns = rtarm_ipc::period_ns(cfg.controller.rate_hz);
+    let period_s = cfg.controller.period_s();
+    let margin_ns = t.spin_margin_us * 1000;
+    let _span = tracing::info_span!("daemon", instance = %instance).entered();
+
+    let node = rtarm_ipc::open_node(&cfg.ipc, "rtarm-daemon")?;
+    let state_in = Inbox::<JointState>::open(
+        &node,
+        &instance.state_service(),
+        Some(&instance.state_event()),
+        PubSubSettings::LOCKSTEP,
+        t.wake,
+        margin_ns,
+    )?;
+    let cmd_out = Outbox::<TorqueCommand>::open(
+        &node,
+        &instance.command_service(),
+        Some(&instance.command_event()),
+        PubSubSettings::LOCKSTEP,
+        BackpressureStrategy::DiscardData,
+    )?;
+    // Fast pacing is a simulation study: a slow recorder slows the loop down
+    // rather than lose a message. In real time the loop never waits for a
+    // recorder; the recorder detects a gap from the sequence numbers.
+    let telemetry_backpressure =
+        if t.pacing == Pacing::Fast { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
+    let tel_out = Outbox::<Telemetry>::open(&node, &instance.telemetry_service(), None, PubSubSettings::TELEMETRY, telemetry_backpressure)?;
+    let mut controller = Controller::new(cfg.controller)?;
+    let mut reporter = Reporter::start().map_err(DaemonError::Stats)?;
+    let mut window = Window::new();
+    tracing::info!(pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.controller.rate_hz, ticks = ?cfg.run.ticks, "waiting for the plant");
+
+    let safe_command = |seq: u64, state_seq: u64, flags: u32| TorqueCommand {
+        header: Header::new(id, seq, clock::now_ns()),
+        state_seq,
+        mode: command_mode::SAFE,
+        flags,
+        tau: [0.0; rtarm_protocol::N_JOINTS],
+    };
+
+    // The first state: within the startup timeout.
+    let first = match state_in.recv_until(clock::now_ns() + t.startup_timeout_ms * 1_000_000, None)? {
+        Received::Message(m) => m,
+        Received::Shutdown => {
+            reporter.finish(window);
+            return Ok(DaemonReport { end: DaemonEnd::Signal, ticks: 0, deadline_misses: 0, telemetry_undelivered: 0 });
+        }
+        Received::Timeout => {
+            return Err(DaemonError::NoPlant { service: instance.state_service(), timeout_ms: t.startup_timeout_ms });
+        }
+    };
+    tracing::info!(first_seq = first.header.seq, "plant found; running");
+    let telemetry_subscribers = tel_out.subscribers();
+
+    let t0 = clock::now_ns();
+    let mut pending = Some(first);
+    let mut expected_seq = first.header.seq;
+    let mut tick: u64 = 0;
+    let mut misses: u64 = 0;
+    let mut undelivered: u64 = 0;
+    let mut last_cmd_ns: Option<u64> = None;
+    let mut last_arrival_ns: Option<u64> = None;
+    let mut next_report = t0 + 1_000_000_000;
+
+    let end = loop {
+        // 1. Trigger.
+        let scheduled = match t.pacing {
+            Pacing::Timer => {
+                let d = t0 + tick * period_ns;
+                clock::wait_until_ns(d, t.wake, margin_ns);
+                Some(d)
+            }
+            Pacing::Plant | Pacing::Fast => None,
+        };
+        let woke_ns = clock::now_ns();
+        if shutdown::requested() {
+            break DaemonEnd::Signal;
+        }
+
+        // 2. State k.
+        let state = match pending.take() {
+            Some(s) => s,
+            None => {
+                let expected = match t.pacing {
+                    Pacing::Plant => last_arrival_ns.map(|a| a + period_ns),
+                    _ => None,
+                };
+                match state_in.recv_until(woke_ns + t.peer_timeout_ms * 1_000_000, expected)? {
+                    Received::Message(m) => m,
+                    Received::Shutdown => break DaemonEnd::Signal,
+                    Received::Timeout => break DaemonEnd::Fault { fault: fault_code::PEER_TIMEOUT, state_seq: expected_seq },
+                }
+            }
+        };
+        let arrival_ns = clock::now_ns();
+        last_arrival_ns = Some(arrival_ns);
+        let h = &state.header;
+        if h.protocol_version != PROTOCOL_VERSION || h.instance_id != id {
+            break DaemonEnd::Fault { fault: fault_code::BAD_HEADER, state_seq: h.seq };
+        }
+        if state.status & state_status::SHUTDOWN != 0 {
+            break DaemonEnd::PlantShutdown;
+        }
+        if state.status & (state_status::PLANT_FAULT | state_status::COMM_LOST) != 0 {
+            break DaemonEnd::Fault { fault: fault_code::PLANT_FAULT, state_seq: h.seq };
+        }
+        if h.seq != expected_seq {
+            break DaemonEnd::Fault { fault: fault_code::BAD_SEQUENCE, state_seq: h.seq };
+        }
+
+        // 3. Control law; time from the sequence number, as in the in-process runner.
+        let t_s = h.seq as f64 * period_s;
+        let out = match controller.step(t_s, &arm_state(&state)) {
+            Ok(o) => o,
+            Err(_) => break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, state_seq: h.seq },
+        };
+
+        // 4. Torque.
+        let mut cmd = TorqueCommand {
+            header: Header::new(id, tick, 0),
+            state_seq: h.seq,
+            mode: command_mode::CONTROL,
+            flags: 0,
+            tau: [0.0; rtarm_protocol::N_JOINTS],
+        };
+        cmd.tau.copy_from_slice(out.tau.as_slice());
+        let cmd_ns = clock::now_ns();
+        cmd.header.stamp_ns = cmd_ns;
+        cmd_out.send(&cmd)?;
+
+        // 5. Telemetry.
+        let compute_ns = cmd_ns.saturating_sub(arrival_ns);
+        let missed = scheduled.is_some_and(|d| cmd_ns > d + period_ns);
+        misses += u64::from(missed);
+        let round_trip = last_cmd_ns.map(|c| h.stamp_ns.saturating_sub(c));
+        let wake = scheduled.map(|d| woke_ns as i64 - d as i64);
+        let mut tel = telemetry_message(id, tick, &state, &out);
+        tel.header.stamp_ns = clock::now_ns();
+        tel.wake_latency_ns = wake.unwrap_or(0);
+        tel.compute_ns = compute_ns;
+        tel.round_trip_ns = round_trip.unwrap_or(0);
+        tel.deadline_misses = misses;
+        if missed {
+            tel.flags |= telemetry_flags::DEADLINE_MISSED;
+        }
+        if tel_out.send(&tel)? < telemetry_subscribers {
+            undelivered += 1;
+        }
+        window.record(wake.map(|w| w.max(0) as u64), compute_ns, round_trip, missed);
+        last_cmd_ns = Some(cmd_ns);
+        tick += 1;
+        expected_seq = h.seq + 1;
+
+        if cfg.run.ticks.is_some_and(|n| tick >= n) {
+            break DaemonEnd::Completed;
+        }
+        // Once a second, after the tick's command is out.
+        if cmd_ns >= next_report {
+            reporter.submit(&mut window);
+            next_report = cmd_ns.max(next_report) + 1_000_000_000;
+        }
+    };
+
+    // The last command is always the safe one, flagged as the controller's last.
+    let final_state_seq = match end {
+        DaemonEnd::Fault { state_seq, .. } => state_seq,
+        _ => expected_seq,
+    };
+    cmd_out.send(&safe_command(tick, final_state_seq, command_flags::SHUTDOWN))?;
+    if let DaemonEnd::Fault { fault, state_seq } = end {
+        // The tick that faulted is recorded too, so no telemetry is lost.
+        let mut tel = Telemetry {
+            header: Header::new(id, tick, clock::now_ns()),
+            state_seq,
+            t_s: state_seq as f64 * period_s,
+            fault,
+            flags: telemetry_flags::SAFE_COMMAND,
+            deadline_misses: misses,
+            ..Telemetry::default()
+        };
+        tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
+        let _ = tel_out.send(&tel);
+    }
+    reporter.finish(window);
+    // Let a subscriber that is still reading see the last messages before the
+    // publisher (and its shared memory) goes away.
+    linger(&tel_out, Duration::from_millis(200));
+    Ok(DaemonReport { end, ticks: tick, deadline_misses: misses, telemetry_undelivered: undelivered })
+}
+
+fn linger(_tel: &Outbox<Telemetry>, d: Duration) {
+    std::thread::sleep(d);
+}

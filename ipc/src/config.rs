@@ -1,0 +1,221 @@
+//! The `[ipc]` and `[timing]` sections shared by the controller's and the
+//! plant's config files, validated with errors that name the field, the value
+//! and the bound.
+
+use rtarm_protocol::Instance;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IpcConfigError {
+    #[error("ipc.instance: {0}")]
+    Instance(#[from] rtarm_protocol::InstanceError),
+    #[error("ipc.iceoryx2-root = {value:?} is invalid: it must be an absolute path of at most 200 bytes")]
+    Root { value: String },
+    #[error("ipc.iceoryx2-prefix = {value:?} is invalid: it must be 1-32 characters of [A-Za-z0-9_-]")]
+    Prefix { value: String },
+    #[error("{field} = {value} is out of range: {bound}")]
+    OutOfRange { field: &'static str, value: u64, bound: &'static str },
+}
+
+/// `[ipc]`: which robot (instance prefix) and which iceoryx2 domain (root path
+/// and file prefix). Two processes talk only if all three agree.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct IpcConfig {
+    /// Instance prefix of the service names (`rtarm/<instance>/...`).
+    #[serde(default = "default_instance")]
+    pub instance: String,
+    /// iceoryx2 root path (its service and node files). Default: iceoryx2's, `/tmp/iceoryx2/`.
+    #[serde(default)]
+    pub iceoryx2_root: Option<PathBuf>,
+    /// iceoryx2 file-name prefix of everything it creates, in `/dev/shm` too. Default: iceoryx2's, `iox2_`.
+    #[serde(default)]
+    pub iceoryx2_prefix: Option<String>,
+}
+
+fn default_instance() -> String {
+    "rtarm".to_string()
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self { instance: default_instance(), iceoryx2_root: None, iceoryx2_prefix: None }
+    }
+}
+
+impl IpcConfig {
+    pub fn validate(&self) -> Result<Instance, IpcConfigError> {
+        let instance = Instance::new(&self.instance)?;
+        if let Some(root) = &self.iceoryx2_root {
+            let s = root.to_string_lossy();
+            if !root.is_absolute() || s.len() > 200 || root.to_str().is_none() {
+                return Err(IpcConfigError::Root { value: s.into_owned() });
+            }
+        }
+        if let Some(prefix) = &self.iceoryx2_prefix {
+            let ok = !prefix.is_empty()
+                && prefix.len() <= 32
+                && prefix.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+            if !ok {
+                return Err(IpcConfigError::Prefix { value: prefix.clone() });
+            }
+        }
+        Ok(instance)
+    }
+}
+
+/// Who is the clock of the lockstep loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pacing {
+    /// The controller's own fixed-rate clock with absolute deadlines; the plant
+    /// answers each command at once.
+    Timer,
+    /// The plant is the clock (as robot hardware is): it publishes a state each
+    /// period; the controller wakes on its arrival.
+    Plant,
+    /// Lockstep as fast as possible (simulation studies): no clock at all.
+    Fast,
+}
+
+/// How a process waits for a message or a deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WakeStrategy {
+    /// Busy-poll: lowest latency, one core at 100 %. Under SCHED_FIFO the kernel's
+    /// RT throttling stops a thread that never sleeps for 50 ms of every second.
+    Spin,
+    /// Block on an iceoryx2 event (messages) or on `clock_nanosleep` (deadlines):
+    /// no CPU while waiting, tens of microseconds of wake-up latency.
+    Event,
+    /// Sleep until `spin-margin-us` before the expected time, then busy-poll.
+    /// Messages whose arrival time is not known in advance are polled.
+    SleepThenSpin,
+}
+
+/// `[timing]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct TimingConfig {
+    pub pacing: Pacing,
+    pub wake: WakeStrategy,
+    /// Margin of `sleep-then-spin`, µs.
+    #[serde(default = "default_spin_margin_us")]
+    pub spin_margin_us: u64,
+    /// How long to wait for the peer's next message once running, ms.
+    #[serde(default = "default_peer_timeout_ms")]
+    pub peer_timeout_ms: u64,
+    /// How long to wait for the peer to appear at start, ms.
+    #[serde(default = "default_startup_timeout_ms")]
+    pub startup_timeout_ms: u64,
+}
+
+fn default_spin_margin_us() -> u64 {
+    100
+}
+fn default_peer_timeout_ms() -> u64 {
+    1000
+}
+fn default_startup_timeout_ms() -> u64 {
+    10_000
+}
+
+impl TimingConfig {
+    pub fn new(pacing: Pacing, wake: WakeStrategy) -> Self {
+        Self {
+            pacing,
+            wake,
+            spin_margin_us: default_spin_margin_us(),
+            peer_timeout_ms: default_peer_timeout_ms(),
+            startup_timeout_ms: default_startup_timeout_ms(),
+        }
+    }
+
+    /// Validates against the control period.
+    pub fn validate(&self, period_ns: u64) -> Result<(), IpcConfigError> {
+        let period_us = period_ns / 1000;
+        if self.spin_margin_us > period_us {
+            return Err(IpcConfigError::OutOfRange {
+                field: "timing.spin-margin-us",
+                value: self.spin_margin_us,
+                bound: "0 <= spin-margin-us <= the control period",
+            });
+        }
+        if !(1..=60_000).contains(&self.peer_timeout_ms) || self.peer_timeout_ms * 1_000_000 < 2 * period_ns {
+            return Err(IpcConfigError::OutOfRange {
+                field: "timing.peer-timeout-ms",
+                value: self.peer_timeout_ms,
+                bound: "two control periods <= peer-timeout-ms <= 60000",
+            });
+        }
+        if !(1..=600_000).contains(&self.startup_timeout_ms) {
+            return Err(IpcConfigError::OutOfRange {
+                field: "timing.startup-timeout-ms",
+                value: self.startup_timeout_ms,
+                bound: "1 <= startup-timeout-ms <= 600000",
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_prefix_and_root_are_named() {
+        let c = IpcConfig { iceoryx2_prefix: Some("a/b".into()), ..IpcConfig::default() };
+        assert!(c.validate().unwrap_err().to_string().contains("ipc.iceoryx2-prefix = \"a/b\""));
+        let c = IpcConfig { iceoryx2_root: Some("relative".into()), ..IpcConfig::default() };
+        assert!(c.validate().unwrap_err().to_string().contains("ipc.iceoryx2-root = \"relative\""));
+        let c = IpcConfig { instance: "a b".into(), ..IpcConfig::default() };
+        assert!(c.validate().unwrap_err().to_string().starts_with("ipc.instance"));
+    }
+
+    #[test]
+    fn timing_bounds_are_named() {
+        let mut t = TimingConfig::new(Pacing::Timer, WakeStrategy::SleepThenSpin);
+        assert!(t.validate(1_000_000).is_ok());
+        t.spin_margin_us = 1001;
+        let e = t.validate(1_000_000).unwrap_err().to_string();
+        assert_eq!(e, "timing.spin-margin-us = 1001 is out of range: 0 <= spin-margin-us <= the control period");
+        t.spin_margin_us = 0;
+        t.peer_timeout_ms = 0;
+        assert!(t.validate(1_000_000).unwrap_err().to_string().contains("timing.peer-timeout-ms = 0"));
+    }
+
+    #[test]
+    fn timing_parses_kebab_case() {
+        let t: TimingConfig = toml::from_str("pacing = \"fast\"\nwake = \"sleep-then-spin\"\n").unwrap();
+        assert_eq!(t.pacing, Pacing::Fast);
+        assert_eq!(t.wake, WakeStrategy::SleepThenSpin);
+        assert_eq!(t.peer_timeout_ms, 1000);
+    }
+}
+
+/// `[run]`: when the process stops on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct RunLimits {
+    /// Number of lockstep ticks (states published by the plant, states answered
+    /// by the controller) after which the process stops. Absent: run until
+    /// stopped by a signal or by the peer.
+    #[serde(default)]
+    pub ticks: Option<u64>,
+}
+
+impl RunLimits {
+    pub fn validate(&self) -> Result<(), IpcConfigError> {
+        match self.ticks {
+            Some(0) => Err(IpcConfigError::OutOfRange { field: "run.ticks", value: 0, bound: "run.ticks >= 1" }),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Control period in ns for a rate in Hz (rounded to the nearest ns).
+pub fn period_ns(rate_hz: f64) -> u64 {
+    (1e9 / rate_hz).round() as u64
+}

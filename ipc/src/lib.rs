@@ -1,0 +1,18 @@
+//! iceoryx2 glue shared by `rtarm-daemon`, `rtarm-plant-sim` and the launcher.
+//!
+//! The contract (messages, names, settings) is `rtarm-protocol`; this crate
+//! applies it: it creates a node with an explicit iceoryx2 configuration (root
+//! path and prefix from our config, never iceoryx2's working-directory search,
+//! signal handling disabled so that the process owns SIGINT/SIGTERM), opens the
+//! services with the contract's settings, and provides the clock, the wait
+//! strategies and the shutdown flag. It depends on neither the controller nor the
+//! plant, so both sides of the wire share it without depending on each other.
+
+pub mod clock;
+pub mod config;
+pub mod logging;
+pub mod ports;
+pub mod shutdown;
+
+pub use config::{period_ns, IpcConfig, IpcConfigError, Pacing, RunLimits, TimingConfig, WakeStrategy};
+pub use ports::{cleanup_domain, open_node, Inbox, IpcError, Node, Outbox, PubSubSettings, Received};

@@ -1,0 +1,360 @@
+//! Node and port setup with the contract's settings, and the two port pairs a
+//! participant uses: an [`Outbox`] (publisher + notifier) and an [`Inbox`]
+//! (subscriber + listener).
+
+use crate::clock;
+use crate::config::{IpcConfig, WakeStrategy};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::{Notifier, NotifierNotifyError};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as pubsub_factory};
+use std::fmt::Debug;
+use std::time::Duration;
+
+pub type Node = iceoryx2::node::Node<ipc::Service>;
+
+/// Errors of IPC setup (allocating, with context) and of the loop (small, `Copy`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IpcError {
+    #[error("iceoryx2: cannot {what}: {detail}")]
+    Setup { what: String, detail: String },
+    #[error("iceoryx2: loan failed: {0:?}")]
+    Loan(LoanError),
+    #[error("iceoryx2: send failed: {0:?}")]
+    Send(SendError),
+    #[error("iceoryx2: receive failed: {0:?}")]
+    Receive(ReceiveError),
+    #[error("iceoryx2: notify failed: {0:?}")]
+    Notify(NotifierNotifyError),
+    #[error("iceoryx2: event wait failed")]
+    Wait,
+}
+
+fn setup<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+    let what = what.into();
+    move |e| IpcError::Setup { what, detail: format!("{e:?}") }
+}
+
+/// The iceoryx2 configuration of `cfg`: iceoryx2's defaults with our root path
+/// and prefix. No config file is searched for.
+pub fn iceoryx2_config(cfg: &IpcConfig) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    if let Some(root) = &cfg.iceoryx2_root {
+        let mut s = root.to_string_lossy().into_owned();
+        if !s.ends_with('/') {
+            s.push('/');
+        }
+        let path = iceoryx2::prelude::Path::new(s.as_bytes()).map_err(setup(format!("use root path {s:?}")))?;
+        config.global.set_root_path(&path);
+    }
+    if let Some(prefix) = &cfg.iceoryx2_prefix {
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(setup(format!("use prefix {prefix:?}")))?;
+    }
+    Ok(config)
+}
+
+/// Creates this process's node: explicit configuration, iceoryx2's signal
+/// handling disabled (the process owns SIGINT/SIGTERM, see [`crate::shutdown`]),
+/// and the resources of dead nodes of this domain cleaned up first.
+pub fn open_node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
+    let config = iceoryx2_config(cfg)?;
+    let node_name = NodeName::new(name).map_err(setup(format!("use node name {name:?}")))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(setup("create the node"))?;
+    let cleaned = node.try_cleanup_dead_nodes();
+    if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+        tracing::warn!(
+            cleaned = cleaned.cleanups,
+            failed = cleaned.failed_cleanups,
+            "removed the resources of dead iceoryx2 nodes"
+        );
+    }
+    Ok(node)
+}
+
+/// Settings of a publish-subscribe service (see `rtarm_protocol::lockstep_service`).
+#[derive(Debug, Clone, Copy)]
+pub struct PubSubSettings {
+    pub subscriber_max_buffer_size: usize,
+    pub history_size: usize,
+    pub safe_overflow: bool,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+    pub subscriber_max_borrowed_samples: usize,
+}
+
+impl PubSubSettings {
+    pub const LOCKSTEP: Self = {
+        use rtarm_protocol::lockstep_service as s;
+        Self {
+            subscriber_max_buffer_size: s::SUBSCRIBER_MAX_BUFFER_SIZE,
+            history_size: s::HISTORY_SIZE,
+            safe_overflow: s::SAFE_OVERFLOW,
+            max_publishers: s::MAX_PUBLISHERS,
+            max_subscribers: s::MAX_SUBSCRIBERS,
+            max_nodes: s::MAX_NODES,
+            subscriber_max_borrowed_samples: s::SUBSCRIBER_MAX_BORROWED_SAMPLES,
+        }
+    };
+    pub const TELEMETRY: Self = {
+        use rtarm_protocol::telemetry_service as s;
+        Self {
+            subscriber_max_buffer_size: s::SUBSCRIBER_MAX_BUFFER_SIZE,
+            history_size: s::HISTORY_SIZE,
+            safe_overflow: s::SAFE_OVERFLOW,
+            max_publishers: s::MAX_PUBLISHERS,
+            max_subscribers: s::MAX_SUBSCRIBERS,
+            max_nodes: s::MAX_NODES,
+            subscriber_max_borrowed_samples: s::SUBSCRIBER_MAX_BORROWED_SAMPLES,
+        }
+    };
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(setup(format!("use service name {name:?}")))
+}
+
+fn open_pubsub<T: Debug + Copy + ZeroCopySend + 'static>(
+    node: &Node,
+    name: &str,
+    s: PubSubSettings,
+) -> Result<pubsub_factory::PortFactory<ipc::Service, T, ()>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(s.subscriber_max_buffer_size)
+        .history_size(s.history_size)
+        .enable_safe_overflow(s.safe_overflow)
+        .max_publishers(s.max_publishers)
+        .max_subscribers(s.max_subscribers)
+        .max_nodes(s.max_nodes)
+        .subscriber_max_borrowed_samples(s.subscriber_max_borrowed_samples)
+        .open_or_create()
+        .map_err(setup(format!("open or create service {name:?}")))
+}
+
+fn open_event(node: &Node, name: &str) -> Result<event_factory::PortFactory<ipc::Service>, IpcError> {
+    use rtarm_protocol::event_service as s;
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(s::MAX_NOTIFIERS)
+        .max_listeners(s::MAX_LISTENERS)
+        .max_nodes(s::MAX_NODES)
+        .open_or_create()
+        .map_err(setup(format!("open or create event service {name:?}")))
+}
+
+/// Publisher side of a topic, with the notifier of its companion event service
+/// (if it has one). Notifying costs nothing measurable while no listener is
+/// attached, and a peer that waits with the `event` strategy attaches one.
+pub struct Outbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    service: pubsub_factory::PortFactory<ipc::Service, T, ()>,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Option<Notifier<ipc::Service>>,
+    _event: Option<event_factory::PortFactory<ipc::Service>>,
+}
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
+    pub fn open(
+        node: &Node,
+        name: &str,
+        event: Option<&str>,
+        settings: PubSubSettings,
+        backpressure: BackpressureStrategy,
+    ) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, name, settings)?;
+        let publisher = service
+            .publisher_builder()
+            .backpressure_strategy(backpressure)
+            .create()
+            .map_err(setup(format!("create a publisher on {name:?}")))?;
+        let (notifier, _event) = match event {
+            Some(ev) => {
+                let f = open_event(node, ev)?;
+                let n = f.notifier_builder().create().map_err(setup(format!("create a notifier on {ev:?}")))?;
+                (Some(n), Some(f))
+            }
+            None => (None, None),
+        };
+        Ok(Self { service, publisher, notifier, _event })
+    }
+
+    /// Publishes one message (zero-copy: written into the shared-memory sample in
+    /// place) and notifies listeners. Returns the number of subscribers reached.
+    #[inline]
+    pub fn send(&self, msg: &T) -> Result<usize, IpcError> {
+        let sample = self.publisher.loan_uninit().map_err(IpcError::Loan)?;
+        let sample = sample.write_payload(*msg);
+        let delivered = sample.send().map_err(IpcError::Send)?;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(IpcError::Notify)?;
+        }
+        Ok(delivered)
+    }
+
+    /// Number of subscribers currently connected to the service.
+    pub fn subscribers(&self) -> usize {
+        self.service.dynamic_config().number_of_subscribers()
+    }
+
+    /// Blocks until at least `n` subscribers are connected, the timeout passes
+    /// (returns false) or a shutdown is requested (returns false).
+    pub fn wait_for_subscribers(&self, n: usize, timeout: Duration) -> bool {
+        let end = clock::now_ns() + timeout.as_nanos() as u64;
+        while self.subscribers() < n {
+            if clock::now_ns() >= end || crate::shutdown::requested() {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        true
+    }
+}
+
+/// What a wait on an [`Inbox`] ended with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Received<T> {
+    Message(T),
+    /// The deadline passed with nothing received.
+    Timeout,
+    /// A shutdown was requested while waiting.
+    Shutdown,
+}
+
+/// Subscriber side of a topic, with a listener of its companion event service
+/// when the process waits with the `event` strategy.
+pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
+    _service: pubsub_factory::PortFactory<ipc::Service, T, ()>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Option<Listener<ipc::Service>>,
+    _event: Option<event_factory::PortFactory<ipc::Service>>,
+    wake: WakeStrategy,
+    margin_ns: u64,
+}
+
+/// Longest single block in an event wait, so that a shutdown request is seen promptly.
+const EVENT_SLICE: Duration = Duration::from_millis(10);
+
+impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
+    pub fn open(
+        node: &Node,
+        name: &str,
+        event: Option<&str>,
+        settings: PubSubSettings,
+        wake: WakeStrategy,
+        margin_ns: u64,
+    ) -> Result<Self, IpcError> {
+        let service = open_pubsub::<T>(node, name, settings)?;
+        let subscriber = service
+            .subscriber_builder()
+            .buffer_size(settings.subscriber_max_buffer_size)
+            .create()
+            .map_err(setup(format!("create a subscriber on {name:?}")))?;
+        let (listener, _event) = match (event, wake) {
+            (Some(ev), WakeStrategy::Event) => {
+                let f = open_event(node, ev)?;
+                let l = f.listener_builder().create().map_err(setup(format!("create a listener on {ev:?}")))?;
+                (Some(l), Some(f))
+            }
+            (Some(ev), _) => {
+                // Open (or create) the event service so that its settings are
+                // checked, without attaching a listener.
+                (None, Some(open_event(node, ev)?))
+            }
+            _ => (None, None),
+        };
+        Ok(Self { _service: service, subscriber, listener, _event, wake, margin_ns })
+    }
+
+    /// Takes the oldest message, if any, without waiting.
+    #[inline]
+    pub fn try_recv(&self) -> Result<Option<T>, IpcError> {
+        match self.subscriber.receive().map_err(IpcError::Receive)? {
+            Some(sample) => Ok(Some(*sample.payload())),
+            None => Ok(None),
+        }
+    }
+
+    /// Waits for the next message until `deadline_ns` (absolute, monotonic).
+    /// `expected_ns` is when it is expected (used by `sleep-then-spin`: sleeps
+    /// until `margin` before it, then polls); `None` means unknown.
+    pub fn recv_until(&self, deadline_ns: u64, expected_ns: Option<u64>) -> Result<Received<T>, IpcError> {
+        let mut polls: u32 = 0;
+        loop {
+            if let Some(m) = self.try_recv()? {
+                return Ok(Received::Message(m));
+            }
+            let now = clock::now_ns();
+            if now >= deadline_ns {
+                return Ok(Received::Timeout);
+            }
+            polls = polls.wrapping_add(1);
+            if polls % 1024 == 0 && crate::shutdown::requested() {
+                return Ok(Received::Shutdown);
+            }
+            match (self.wake, &self.listener) {
+                (WakeStrategy::Event, Some(listener)) => {
+                    if crate::shutdown::requested() {
+                        return Ok(Received::Shutdown);
+                    }
+                    let slice = Duration::from_nanos(deadline_ns - now).min(EVENT_SLICE);
+                    listener.timed_wait(|_| {}, slice).map_err(|_| IpcError::Wait)?;
+                }
+                (WakeStrategy::SleepThenSpin, _) => match expected_ns {
+                    Some(exp) if now + self.margin_ns < exp => {
+                        clock::sleep_until_ns((exp - self.margin_ns).min(deadline_ns));
+                    }
+                    _ => std::hint::spin_loop(),
+                },
+                _ => std::hint::spin_loop(),
+            }
+        }
+    }
+
+    /// Drops every message waiting in the buffer; returns how many.
+    pub fn drain(&self) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while self.try_recv()?.is_some() {
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Removes what iceoryx2 leaves behind in a domain once its last node is gone:
+/// the resources of dead nodes, and the domain's persistent global management
+/// segment (a 16-byte node counter in `/dev/shm`, which iceoryx2 never deletes).
+/// Does nothing while any node of the domain is alive. Returns whether the
+/// domain is now empty.
+pub fn cleanup_domain(cfg: &IpcConfig) -> Result<bool, IpcError> {
+    let config = iceoryx2_config(cfg)?;
+    let mut alive = 0usize;
+    let mut dead = Vec::new();
+    iceoryx2::node::Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            iceoryx2::node::NodeState::Dead(view) => dead.push(view),
+            _ => alive += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(setup("list the nodes of the domain"))?;
+    for view in dead {
+        let _ = view.try_remove_stale_resources();
+    }
+    if alive > 0 {
+        return Ok(false);
+    }
+    // SAFETY: iceoryx2 requires that no other process uses the domain; we have
+    // just seen that no node of it is alive. A node created in the instant
+    // between the check and the removal would recreate the counter segment.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
+        .map_err(setup("remove the global management segment"))?;
+    Ok(true)
+}

@@ -1,0 +1,203 @@
+//! The lockstep server: `rtarm-plant-sim`'s loop. State k out, torque k in,
+//! integrate one period, state k + 1 out.
+//!
+//! Pacing (see `docs/protocol.md`): with `timer` and `fast` the plant answers each
+//! command at once; with `plant` it is the clock and publishes state k + 1 at
+//! its own absolute deadline t0 + (k + 1) T.
+
+use crate::config::PlantSimConfig;
+use crate::{Plant, PlantState};
+use rtarm_ipc::{clock, shutdown, Inbox, Outbox, Pacing, PubSubSettings, Received};
+use rtarm_model::VecN;
+use rtarm_protocol::{command_flags, command_mode, state_status, Header, JointState, TorqueCommand, PROTOCOL_VERSION};
+use std::time::Duration;
+
+/// How the server stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServeEnd {
+    /// `run.ticks` states were published and answered.
+    Completed,
+    /// The controller sent its shutdown command.
+    ControllerShutdown,
+    /// SIGINT/SIGTERM.
+    Signal,
+}
+
+/// Summary of a serve run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServeReport {
+    pub end: ServeEnd,
+    /// States published (the last, SHUTDOWN-flagged state included).
+    pub states: u64,
+    /// Commands that answered an older state (discarded).
+    pub stale_commands: u64,
+}
+
+/// Errors that end the server with a non-zero exit.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Ipc(#[from] rtarm_ipc::IpcError),
+    #[error("plant: {0}")]
+    Plant(#[from] crate::PlantError),
+    #[error("no controller subscribed to {service} within {timeout_ms} ms")]
+    NoController { service: String, timeout_ms: u64 },
+    #[error("no command for state {seq} within {timeout_ms} ms: controller lost")]
+    ControllerTimeout { seq: u64, timeout_ms: u64 },
+    #[error("command for state {seq} has protocol version {got} (ours is {PROTOCOL_VERSION}) or instance id {instance:#010x} (ours is {ours:#010x})")]
+    BadHeader { seq: u64, got: u32, instance: u32, ours: u32 },
+    #[error("integration fault after state {seq}: {fault}")]
+    Integration { seq: u64, fault: crate::PlantFault },
+}
+
+fn joint_state(instance_id: u32, seq: u64, status: u32, s: &PlantState) -> JointState {
+    let mut m = JointState {
+        header: Header::new(instance_id, seq, 0),
+        t_s: s.t_s,
+        status,
+        _reserved: 0,
+        theta: [0.0; rtarm_protocol::N_JOINTS],
+        theta_dot: [0.0; rtarm_protocol::N_JOINTS],
+        x: [0.0; rtarm_protocol::N_TASK],
+        x_dot: [0.0; rtarm_protocol::N_TASK],
+    };
+    m.theta.copy_from_slice(s.theta.as_slice());
+    m.theta_dot.copy_from_slice(s.theta_dot.as_slice());
+    m.x.copy_from_slice(s.x.as_slice());
+    m.x_dot.copy_from_slice(s.x_dot.as_slice());
+    m
+}
+
+/// Runs the lockstep server until `run.ticks`, the controller's shutdown
+/// command, a signal, or an error.
+pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
+    let instance = cfg.ipc.validate().map_err(|e| ServeError::Ipc(rtarm_ipc::IpcError::Setup {
+        what: "use the ipc config".into(),
+        detail: e.to_string(),
+    }))?;
+    let id = instance.id();
+    let period_ns = rtarm_ipc::period_ns(cfg.rate_hz);
+    let period_s = cfg.period_s();
+    let t = &cfg.timing;
+    let margin_ns = t.spin_margin_us * 1000;
+
+    let node = rtarm_ipc::open_node(&cfg.ipc, "rtarm-plant-sim")?;
+    let state_out = Outbox::<JointState>::open(
+        &node,
+        &instance.state_service(),
+        Some(&instance.state_event()),
+        PubSubSettings::LOCKSTEP,
+        iceoryx2::prelude::BackpressureStrategy::DiscardData,
+    )?;
+    let cmd_in = Inbox::<TorqueCommand>::open(
+        &node,
+        &instance.command_service(),
+        Some(&instance.command_event()),
+        PubSubSettings::LOCKSTEP,
+        t.wake,
+        margin_ns,
+    )?;
+    let mut plant = Plant::new(
+        cfg.plant.geometry,
+        &cfg.plant.links,
+        cfg.plant.integrator,
+        VecN::from(cfg.initial.theta_rad),
+        VecN::from(cfg.initial.theta_dot_rad_s),
+    )?;
+
+    tracing::info!(instance = %instance, pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.rate_hz, "waiting for a controller");
+    if !state_out.wait_for_subscribers(1, Duration::from_millis(t.startup_timeout_ms)) {
+        if shutdown::requested() {
+            return Ok(ServeReport { end: ServeEnd::Signal, states: 0, stale_commands: 0 });
+        }
+        return Err(ServeError::NoController { service: instance.state_service(), timeout_ms: t.startup_timeout_ms });
+    }
+
+    let publish = |seq: u64, status: u32, s: &PlantState| -> Result<u64, ServeError> {
+        let mut m = joint_state(id, seq, status, s);
+        let now = clock::now_ns();
+        m.header.stamp_ns = now;
+        state_out.send(&m)?;
+        Ok(now)
+    };
+
+    let mut state = plant.state();
+    let mut seq: u64 = 0;
+    let mut stale: u64 = 0;
+    let t0 = clock::now_ns();
+    let mut published_ns = publish(seq, 0, &state)?;
+    let mut last_cmd_ns: Option<u64> = None;
+    let mut next_report = t0 + 1_000_000_000;
+    let mut window_ticks: u64 = 0;
+
+    let end = loop {
+        // Wait for the command that answers state `seq`.
+        let timeout_ms = if seq == 0 { t.startup_timeout_ms } else { t.peer_timeout_ms };
+        let deadline = published_ns + timeout_ms * 1_000_000;
+        let expected = match t.pacing {
+            Pacing::Fast => None,
+            _ => last_cmd_ns.map(|c| c + period_ns),
+        };
+        let cmd = match cmd_in.recv_until(deadline, expected)? {
+            Received::Message(c) => c,
+            Received::Timeout => {
+                let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::COMM_LOST, &state);
+                return Err(ServeError::ControllerTimeout { seq, timeout_ms });
+            }
+            Received::Shutdown => {
+                publish(seq + 1, state_status::SHUTDOWN, &state)?;
+                break ServeEnd::Signal;
+            }
+        };
+        if cmd.header.protocol_version != PROTOCOL_VERSION || cmd.header.instance_id != id {
+            let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::PLANT_FAULT, &state);
+            return Err(ServeError::BadHeader {
+                seq,
+                got: cmd.header.protocol_version,
+                instance: cmd.header.instance_id,
+                ours: id,
+            });
+        }
+        if cmd.flags & command_flags::SHUTDOWN != 0 {
+            break ServeEnd::ControllerShutdown;
+        }
+        if cmd.state_seq != seq {
+            // An answer to an older state (it arrived after we moved on): not ours to apply.
+            stale += 1;
+            continue;
+        }
+        last_cmd_ns = Some(clock::now_ns());
+        let tau = if cmd.mode == command_mode::CONTROL { VecN::from(cmd.tau) } else { VecN::zeros() };
+
+        if cfg.run.ticks.is_some_and(|n| seq + 1 >= n) {
+            // The last state has been answered. Tell a controller without a tick
+            // limit that the run is over.
+            publish(seq + 1, state_status::SHUTDOWN, &state)?;
+            break ServeEnd::Completed;
+        }
+        if t.pacing == Pacing::Plant {
+            clock::wait_until_ns(t0 + (seq + 1) * period_ns, t.wake, margin_ns);
+        }
+        state = match plant.step(&tau, period_s) {
+            Ok(s) => s,
+            Err(fault) => {
+                let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::PLANT_FAULT, &state);
+                return Err(ServeError::Integration { seq, fault });
+            }
+        };
+        seq += 1;
+        published_ns = publish(seq, 0, &state)?;
+        window_ticks += 1;
+
+        // Once a second, between ticks: one statistics line.
+        if published_ns >= next_report {
+            tracing::info!(ticks = seq, per_s = window_ticks, stale_commands = stale, "plant running");
+            window_ticks = 0;
+            next_report += 1_000_000_000;
+            if next_report < published_ns {
+                next_report = published_ns + 1_000_000_000;
+            }
+        }
+    };
+    Ok(ServeReport { end, states: seq + 1, stale_commands: stale })
+}

@@ -1,0 +1,82 @@
+//! Harness of the system tests: every test gets its own iceoryx2 root path (a
+//! fresh temporary directory) and its own file prefix and instance name (from
+//! the process id and an atomic counter), so tests never share a service, and
+//! [`Domain::assert_no_residue`] checks that nothing of the test is left in
+//! `/dev/shm` or under the root path.
+
+use rtarm_ipc::IpcConfig;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// One test's private iceoryx2 domain.
+pub struct Domain {
+    pub root: tempfile::TempDir,
+    pub prefix: String,
+    pub instance: String,
+    pub work: tempfile::TempDir,
+}
+
+impl Domain {
+    pub fn new(test: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}_{}", std::process::id(), n);
+        Self {
+            root: tempfile::Builder::new().prefix("rtarm-iox2-").tempdir().expect("temp dir"),
+            prefix: format!("rtt{tag}_"),
+            instance: format!("{}-{tag}", test.replace('_', "-")),
+            work: tempfile::Builder::new().prefix("rtarm-work-").tempdir().expect("temp dir"),
+        }
+    }
+
+    pub fn ipc(&self) -> IpcConfig {
+        IpcConfig {
+            instance: self.instance.clone(),
+            iceoryx2_root: Some(self.root.path().to_path_buf()),
+            iceoryx2_prefix: Some(self.prefix.clone()),
+        }
+    }
+
+    /// Files of this domain in /dev/shm and under the root path.
+    pub fn residue(&self) -> Vec<PathBuf> {
+        let mut found = Vec::new();
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                    found.push(e.path());
+                }
+            }
+        }
+        walk(self.root.path(), &mut found);
+        found
+    }
+
+    pub fn assert_no_residue(&self) {
+        let r = self.residue();
+        assert!(r.is_empty(), "iceoryx2 residue after the test: {r:?}");
+    }
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+}
+
+/// The paper scenario with k_s = 2, optionally shortened.
+pub fn paper_scenario(duration_s: Option<f64>) -> rtarm_launcher::scenario::Scenario {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/scenarios/paper-ks2.toml");
+    let mut s = rtarm_launcher::scenario::Scenario::load(Path::new(path)).expect("paper scenario loads");
+    if let Some(d) = duration_s {
+        s.duration_s = d;
+    }
+    s
+}
