@@ -49,6 +49,40 @@ pub enum ControlFault {
     NonFiniteTorque,
 }
 
+impl ControlFault {
+    /// Stable number of the fault kind, sent on the wire as `Telemetry::fault_detail`.
+    pub fn code(&self) -> u32 {
+        match self {
+            ControlFault::NonFiniteState(_) => 1,
+            ControlFault::TimeNotAdvancing => 2,
+            ControlFault::KinematicSingularity => 3,
+            ControlFault::SingularInertiaEstimate => 4,
+            ControlFault::InformationNotPositiveDefinite => 5,
+            ControlFault::Projection(ProjectionFault::InfeasibleStart) => 6,
+            ControlFault::Projection(ProjectionFault::NotPositiveDefinite) => 7,
+            ControlFault::Projection(ProjectionFault::NoConvergence) => 8,
+            ControlFault::NonFiniteTorque => 9,
+        }
+    }
+
+    /// The fault of a [`ControlFault::code`] (a non-finite state field is reported
+    /// without its name, which the code does not carry).
+    pub fn from_code(code: u32) -> Option<ControlFault> {
+        Some(match code {
+            1 => ControlFault::NonFiniteState("(see the controller log)"),
+            2 => ControlFault::TimeNotAdvancing,
+            3 => ControlFault::KinematicSingularity,
+            4 => ControlFault::SingularInertiaEstimate,
+            5 => ControlFault::InformationNotPositiveDefinite,
+            6 => ControlFault::Projection(ProjectionFault::InfeasibleStart),
+            7 => ControlFault::Projection(ProjectionFault::NotPositiveDefinite),
+            8 => ControlFault::Projection(ProjectionFault::NoConvergence),
+            9 => ControlFault::NonFiniteTorque,
+            _ => return None,
+        })
+    }
+}
+
 /// Per-tick signals for telemetry and tests (cheap to fill; no allocation).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Telemetry {
@@ -340,3 +374,20 @@ fn initial_information(gamma0: &Gamma0, l: &MatPQ) -> MatQ {
     }
 }
 
+
+#[cfg(test)]
+mod fault_code_tests {
+    use super::*;
+
+    #[test]
+    fn fault_codes_round_trip_and_are_distinct() {
+        let mut seen = std::collections::BTreeSet::new();
+        for code in 1..=9 {
+            let f = ControlFault::from_code(code).expect("codes 1-9 are defined");
+            assert_eq!(f.code(), code);
+            assert!(seen.insert(f.to_string()), "two codes share a message");
+        }
+        assert_eq!(ControlFault::from_code(0), None);
+        assert_eq!(ControlFault::from_code(10), None);
+    }
+}

@@ -49,7 +49,7 @@ fn main() -> ExitCode {
             tracing::info!(end = ?r.end, ticks = r.ticks, deadline_misses = r.deadline_misses,
                 telemetry_undelivered = r.telemetry_undelivered, "daemon stopped");
             match r.end {
-                DaemonEnd::Fault { fault, state_seq } => {
+                DaemonEnd::Fault { fault, state_seq, .. } => {
                     eprintln!("rtarm-daemon: fault {fault} at state {state_seq}: safe command sent");
                     ExitCode::from(2)
                 }

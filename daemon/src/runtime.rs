@@ -85,8 +85,9 @@ pub enum DaemonEnd {
     PlantShutdown,
     /// SIGINT/SIGTERM.
     Signal,
-    /// A fault: the safe command was sent; `fault` is a [`fault_code`].
-    Fault { fault: u32, state_seq: u64 },
+    /// A fault: the safe command was sent; `fault` is a [`fault_code`], `detail`
+    /// the [`crate::ControlFault::code`] for a control-law fault (0 otherwise).
+    Fault { fault: u32, detail: u32, state_seq: u64 },
 }
 
 /// Summary of a daemon run.
@@ -221,6 +222,8 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut last_cmd_ns: Option<u64> = None;
     let mut last_arrival_ns: Option<u64> = None;
     let mut next_report = t0 + 1_000_000_000;
+    let mut control_fault = None;
+    let mut last_state = first;
 
     let end = loop {
         // 1. Trigger.
@@ -248,31 +251,35 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 match state_in.recv_until(woke_ns + t.peer_timeout_ms * 1_000_000, expected)? {
                     Received::Message(m) => m,
                     Received::Shutdown => break DaemonEnd::Signal,
-                    Received::Timeout => break DaemonEnd::Fault { fault: fault_code::PEER_TIMEOUT, state_seq: expected_seq },
+                    Received::Timeout => break DaemonEnd::Fault { fault: fault_code::PEER_TIMEOUT, detail: 0, state_seq: expected_seq },
                 }
             }
         };
         let arrival_ns = clock::now_ns();
         last_arrival_ns = Some(arrival_ns);
+        last_state = state;
         let h = &state.header;
         if h.protocol_version != PROTOCOL_VERSION || h.instance_id != id {
-            break DaemonEnd::Fault { fault: fault_code::BAD_HEADER, state_seq: h.seq };
+            break DaemonEnd::Fault { fault: fault_code::BAD_HEADER, detail: 0, state_seq: h.seq };
         }
         if state.status & state_status::SHUTDOWN != 0 {
             break DaemonEnd::PlantShutdown;
         }
         if state.status & (state_status::PLANT_FAULT | state_status::COMM_LOST) != 0 {
-            break DaemonEnd::Fault { fault: fault_code::PLANT_FAULT, state_seq: h.seq };
+            break DaemonEnd::Fault { fault: fault_code::PLANT_FAULT, detail: 0, state_seq: h.seq };
         }
         if h.seq != expected_seq {
-            break DaemonEnd::Fault { fault: fault_code::BAD_SEQUENCE, state_seq: h.seq };
+            break DaemonEnd::Fault { fault: fault_code::BAD_SEQUENCE, detail: 0, state_seq: h.seq };
         }
 
         // 3. Control law; time from the sequence number, as in the in-process runner.
         let t_s = h.seq as f64 * period_s;
         let out = match controller.step(t_s, &arm_state(&state)) {
             Ok(o) => o,
-            Err(_) => break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, state_seq: h.seq },
+            Err(f) => {
+                control_fault = Some(f);
+                break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, detail: f.code(), state_seq: h.seq };
+            }
         };
 
         // 4. Torque.
@@ -327,19 +334,31 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         _ => expected_seq,
     };
     cmd_out.send(&safe_command(tick, final_state_seq, command_flags::SHUTDOWN))?;
-    if let DaemonEnd::Fault { fault, state_seq } = end {
-        // The tick that faulted is recorded too, so no telemetry is lost.
+    if let DaemonEnd::Fault { fault, detail, state_seq } = end {
+        // The tick that faulted is recorded too (the state it saw, zero torque,
+        // the fault), so no telemetry is lost.
+        let s = &last_state;
         let mut tel = Telemetry {
             header: Header::new(id, tick, clock::now_ns()),
             state_seq,
             t_s: state_seq as f64 * period_s,
+            state_t_s: s.t_s,
+            theta: s.theta,
+            theta_dot: s.theta_dot,
+            x: s.x,
+            x_dot: s.x_dot,
             fault,
+            fault_detail: detail,
             flags: telemetry_flags::SAFE_COMMAND,
             deadline_misses: misses,
             ..Telemetry::default()
         };
         tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
         let _ = tel_out.send(&tel);
+        match control_fault {
+            Some(f) => tracing::error!(state_seq, fault = %f, "control law fault; safe command sent"),
+            None => tracing::error!(state_seq, fault, "fault; safe command sent"),
+        }
     }
     reporter.finish(window);
     // Let a subscriber that is still reading see the last messages before the

@@ -1,6 +1,7 @@
 //! The rtarm command line's library: scenario files, the in-process closed
 //! loop, summaries and figures.
 
+pub mod cli;
 pub mod ipc_run;
 pub mod log_trace;
 pub mod plot;

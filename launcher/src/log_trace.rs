@@ -109,6 +109,7 @@ pub fn csv_columns() -> Vec<String> {
         ("projection_newton_steps", None),
         ("flags", None),
         ("fault", None),
+        ("fault_detail", None),
     ];
     let mut c = Vec::with_capacity(64);
     for (name, n) in columns {
@@ -177,6 +178,7 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
         r.v(t.projection_newton_steps)?;
         r.v(t.flags)?;
         r.v(t.fault)?;
+        r.v(t.fault_detail)?;
         out.write_all(b"\n")?;
     }
     Ok(())

@@ -154,7 +154,7 @@ impl<'t> Figures<'t> {
     }
 
     fn fault_note(&self) -> Option<String> {
-        self.trace.fault.map(|f| format!("run ended early: {f}"))
+        self.trace.fault.as_ref().map(|f| format!("run ended early: {f}"))
     }
 
     /// Fig. 1: x and x_d in the plane, equal scales on both axes.

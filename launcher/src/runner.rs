@@ -15,12 +15,15 @@ pub struct Sample {
 }
 
 /// Why a run ended early.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RunFault {
     #[error("controller fault at t = {t_s:.3} s: {fault}")]
     Controller { t_s: f64, fault: ControlFault },
     #[error("plant fault at t = {t_s:.3} s: {fault}")]
     Plant { t_s: f64, fault: PlantFault },
+    /// A two-process run ended early (a process faulted or exited, see its log).
+    #[error("{0}")]
+    Process(String),
 }
 
 /// The record of a run.

@@ -76,6 +76,28 @@ pub struct Summary {
     pub projection_active_ticks: u64,
     /// Largest number of Newton steps the projection took in one tick.
     pub max_projection_newton_steps: u32,
+    /// How the run was executed: two processes over iceoryx2 (absent for an in-process run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ipc: Option<IpcSummary>,
+}
+
+/// The two-process side of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IpcSummary {
+    pub pacing: String,
+    pub daemon_wake: String,
+    pub plant_wake: String,
+    /// Wall-clock time from starting the processes to both having exited, s.
+    pub wall_s: f64,
+    /// Deadlines the controller missed (timer pacing; 0 otherwise).
+    pub deadline_misses: u64,
+    /// Telemetry messages that never reached the recorder.
+    pub telemetry_gaps: u64,
+    /// Exit status of rtarm-daemon and rtarm-plant-sim, as printed by the OS.
+    pub daemon_exit: String,
+    pub plant_exit: String,
+    /// Telemetry log file (relative to the output directory).
+    pub telemetry_log: String,
 }
 
 /// Running min / max / mean of a scalar.
@@ -164,7 +186,7 @@ impl Summary {
             ticks,
             ticks_planned: scenario.ticks(),
             completed: trace.fault.is_none() && ticks == scenario.ticks(),
-            fault: trace.fault.map(|f| f.to_string()),
+            fault: trace.fault.as_ref().map(|f| f.to_string()),
             min_beta: beta.min(),
             joint_limit_violation_ticks: violation_ticks,
             joint_limit_violation_ticks_per_joint: violation_per_joint,
@@ -179,6 +201,7 @@ impl Summary {
             phi_hat_rel_error_final: phi_hat_final.map(|p| (p - trace.phi_true).norm() / trace.phi_true.norm()),
             projection_active_ticks,
             max_projection_newton_steps,
+            ipc: None,
         }
     }
 

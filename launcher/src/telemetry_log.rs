@@ -91,7 +91,9 @@ pub enum LogError {
     BadMagic { path: String, found: [u8; 8] },
     #[error("telemetry log {path} has log-format version {found}; this build reads version {supported} only")]
     UnsupportedFormatVersion { path: String, found: u32, supported: u32 },
-    #[error("telemetry log {path} was written with protocol version {found}; this build uses protocol version {expected}")]
+    #[error(
+        "telemetry log {path} was written with protocol version {found}; this build uses protocol version {expected}"
+    )]
     ProtocolVersionMismatch { path: String, found: u32, expected: u32 },
     #[error("telemetry log {path}: the metadata frame (frame 0) is missing or corrupt: {reason}")]
     BadMeta { path: String, reason: String },
@@ -174,7 +176,8 @@ impl LogWriter {
     pub fn create(path: &Path, meta: &LogMeta) -> Result<Self, LogError> {
         let p = || path.display().to_string();
         let file = File::create(path).map_err(|source| LogError::Io { op: "create", path: p(), source })?;
-        let mut w = LogWriter { path: path.to_path_buf(), out: BufWriter::new(file), buf: Vec::with_capacity(512), frames: 0 };
+        let mut w =
+            LogWriter { path: path.to_path_buf(), out: BufWriter::new(file), buf: Vec::with_capacity(512), frames: 0 };
         w.write_io(&file_header())?;
         w.write_frame(meta, 0)?;
         Ok(w)
@@ -278,7 +281,10 @@ enum Next<T> {
     /// The file ends exactly at a frame boundary.
     End,
     /// A bad frame; `consumed` bytes of it were read.
-    Bad { fault: FrameFault, consumed: u64 },
+    Bad {
+        fault: FrameFault,
+        consumed: u64,
+    },
 }
 
 /// Reads frames one after the other, keeping count of the valid bytes.
@@ -358,9 +364,7 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     let mut reader = FrameReader { inner, valid_bytes: FILE_HEADER_LEN as u64, payload: Vec::with_capacity(512) };
     let meta: LogMeta = match reader.next("LogMeta").map_err(read_err)? {
         Next::Frame(m) => m,
-        Next::End => {
-            return Err(LogError::BadMeta { path: p(), reason: "the file ends after the file header".into() })
-        }
+        Next::End => return Err(LogError::BadMeta { path: p(), reason: "the file ends after the file header".into() }),
         Next::Bad { fault, .. } => return Err(LogError::BadMeta { path: p(), reason: fault.to_string() }),
     };
 
@@ -472,7 +476,9 @@ mod tests {
         assert!(matches!(read_one::<LogMeta>(&[]), Next::End));
         assert!(matches!(fault(&buf[..3]), (FrameFault::ShortLength { have: 3 }, 3)));
         assert!(matches!(fault(&buf[..5]), (FrameFault::ShortCrc { have: 5 }, 5)));
-        assert!(matches!(fault(&buf[..n - 1]), (FrameFault::ShortPayload { have, .. }, c) if have == n - 9 && c == n as u64 - 1));
+        assert!(
+            matches!(fault(&buf[..n - 1]), (FrameFault::ShortPayload { have, .. }, c) if have == n - 9 && c == n as u64 - 1)
+        );
 
         let mut flipped = buf.clone();
         flipped[n - 1] ^= 0x40;
@@ -501,6 +507,8 @@ mod tests {
     #[test]
     fn oversize_payload_is_refused_at_write() {
         let m = LogMeta { scenario_toml: "x".repeat(MAX_FRAME_LEN as usize), ..meta() };
-        assert!(matches!(encode_frame(&m, &mut Vec::new()), Err(EncodeError::TooLarge(len)) if len > MAX_FRAME_LEN as usize));
+        assert!(
+            matches!(encode_frame(&m, &mut Vec::new()), Err(EncodeError::TooLarge(len)) if len > MAX_FRAME_LEN as usize)
+        );
     }
 }

@@ -61,15 +61,57 @@ fn rtarm(args: &[&std::ffi::OsStr]) -> Output {
     out
 }
 
+/// `rtarm run` over IPC in fast pacing, in a private iceoryx2 domain (root path
+/// under `out_dir`, a unique prefix and instance), which must be empty afterwards.
 fn run(scenarios: &[&Path], out_dir: &Path) -> Output {
-    let mut args: Vec<&std::ffi::OsStr> = vec!["run".as_ref()];
+    run_paced(scenarios, out_dir, "fast")
+}
+
+fn run_paced(scenarios: &[&Path], out_dir: &Path, pacing: &str) -> Output {
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, Ordering::SeqCst);
+    let tag = format!("{}_{n}", std::process::id());
+    let root = out_dir.with_extension("iox2");
+    std::fs::create_dir_all(&root).unwrap();
+    let prefix = format!("rtcli{tag}_");
+    let instance = format!("cli-{tag}");
+    let mut args: Vec<std::ffi::OsString> = vec!["run".into()];
     for s in scenarios {
-        args.push("--scenario".as_ref());
-        args.push(s.as_os_str());
+        args.push("--scenario".into());
+        args.push(s.as_os_str().into());
     }
-    args.push("--out".as_ref());
-    args.push(out_dir.as_os_str());
-    rtarm(&args)
+    for (flag, value) in [
+        ("--out", out_dir.as_os_str().to_owned()),
+        ("--pacing", pacing.into()),
+        ("--instance", instance.into()),
+        ("--iceoryx2-root", root.as_os_str().to_owned()),
+        ("--iceoryx2-prefix", prefix.clone().into()),
+    ] {
+        args.push(flag.into());
+        args.push(value);
+    }
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let out = rtarm(&refs);
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    assert!(shm.is_empty(), "iceoryx2 residue in /dev/shm: {shm:?}");
+    let mut files = Vec::new();
+    let mut stack = vec![root.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            if e.path().is_dir() {
+                stack.push(e.path());
+            } else {
+                files.push(e.path());
+            }
+        }
+    }
+    assert!(files.is_empty(), "iceoryx2 residue under the root path: {files:?}");
+    out
 }
 
 fn text(bytes: &[u8]) -> String {
@@ -167,6 +209,57 @@ fn short_ks2_run_writes_a_sensible_summary_and_all_figures() {
         assert_png(&dir.join(png));
     }
     assert!(!dir.join("fig6_beta_ks0.png").exists(), "k_s = 2 draws beta as Fig. 2");
+
+    // Two processes over IPC: their configs, logs and the telemetry log are kept.
+    assert_eq!(s["ipc"]["pacing"], "fast");
+    assert_eq!(s["ipc"]["telemetry_gaps"], 0);
+    for file in ["daemon.toml", "plant.toml", "daemon.log", "plant.log", "telemetry.rtlog"] {
+        assert!(dir.join(file).is_file(), "{file} missing");
+    }
+}
+
+#[test]
+fn timer_paced_run_reports_its_deadline_misses() {
+    let tmp = TempDir::new("timer");
+    let name = format!("cli-timer-{}", std::process::id());
+    let scenario = short_scenario(tmp.path(), "paper-ks2.toml", &name);
+    let out_dir = tmp.path().join("out");
+    let started = std::time::Instant::now();
+    let out = run_paced(&[&scenario], &out_dir, "timer");
+    let wall = started.elapsed().as_secs_f64();
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "stdout:\n{stdout}\nstderr:\n{}", text(&out.stderr));
+    assert!(stdout.contains("2001 of 2001 ticks") && stdout.contains("deadline misses"), "{stdout}");
+    let s = read_summary(&out_dir.join(&name));
+    // 2 s of simulated time at the controller's 1 kHz clock takes at least 2 s of wall time.
+    assert!(wall >= 2.0 && f(&s["ipc"], "wall_s") >= 2.0, "wall {wall} s");
+    assert_eq!(s["ipc"]["pacing"], "timer");
+    assert!(s["ipc"]["deadline_misses"].as_u64().is_some());
+}
+
+#[test]
+fn plot_and_export_read_the_telemetry_log() {
+    let tmp = TempDir::new("plot");
+    let name = format!("cli-plot-{}", std::process::id());
+    let scenario = short_scenario(tmp.path(), "paper-ks2.toml", &name);
+    let out_dir = tmp.path().join("out");
+    assert_eq!(run(&[&scenario], &out_dir).status.code(), Some(0));
+    let log = out_dir.join(&name).join("telemetry.rtlog");
+    let replot = tmp.path().join("replot");
+    let out = rtarm(&["plot".as_ref(), log.as_os_str(), "--out".as_ref(), replot.as_os_str()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_png(&replot.join("fig3_tracking_error.png"));
+    // The summary drawn from the log equals the run's (without the run's ipc section).
+    let mut original = read_summary(&out_dir.join(&name));
+    original.as_object_mut().unwrap().remove("ipc");
+    assert_eq!(read_summary(&replot), original);
+
+    let csv = tmp.path().join("t.csv");
+    let out = rtarm(&["export".as_ref(), "--csv".as_ref(), log.as_os_str(), "-o".as_ref(), csv.as_os_str()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let body = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(body.lines().count(), 2002, "header + 2001 ticks");
+    assert!(body.lines().next().unwrap().starts_with("seq,state_seq,t_s,"));
 }
 
 #[test]

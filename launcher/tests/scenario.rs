@@ -127,10 +127,10 @@ fn literal_paper_gamma0_identity_ends_cleanly() {
     let st = stats(&s, &tr);
     eprintln!(
         "Gamma(t0) = I_9: fault {:?}, ticks {}, max|e| {:.1} mm, [35,45] s {:.2} mm, violations {:?}, min margin {:.3}",
-        tr.fault.map(|f| f.to_string()), tr.samples.len(), st.max_e * 1e3, st.max_e_late * 1e3,
+        tr.fault.as_ref().map(|f| f.to_string()), tr.samples.len(), st.max_e * 1e3, st.max_e_late * 1e3,
         st.violations_per_joint, st.min_margin_after_1s
     );
-    if let Some(f) = tr.fault {
+    if let Some(f) = &tr.fault {
         assert!(!f.to_string().is_empty());
     } else {
         assert_eq!(tr.samples.len(), 45_001);

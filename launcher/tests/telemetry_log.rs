@@ -135,7 +135,7 @@ fn telemetry(k: u64) -> Telemetry {
         projection_newton_steps: g.int() as u32,
         flags: g.int() as u32,
         fault: g.int() as u32,
-        _reserved: g.int() as u32,
+        fault_detail: g.int() as u32,
     }
 }
 
@@ -165,7 +165,7 @@ fn bits(t: &Telemetry) -> Vec<u64> {
         t.projection_newton_steps as u64,
         t.flags as u64,
         t.fault as u64,
-        t._reserved as u64,
+        t.fault_detail as u64,
     ]);
     v
 }
@@ -303,8 +303,9 @@ fn truncated_file_keeps_the_complete_frames_before_the_cut() {
     let payload_len = end - last - 8;
     assert!(payload_len > 100);
 
-    // (cut, frames kept, dropped bytes; None = no truncation, reason fragment)
-    let cases: [(usize, usize, Option<(usize, &str)>); 8] = [
+    // (cut, frames kept, None = no truncation or Some((dropped bytes, reason fragment)))
+    type Case<'a> = (usize, usize, Option<(usize, &'a str)>);
+    let cases: [Case; 8] = [
         (end, 100, None),
         (last, 99, None),
         (last + 2, 99, Some((2, "length field cut short (2 of 4 bytes)"))),
@@ -402,6 +403,44 @@ fn valid_crc_over_a_non_telemetry_payload_is_a_decode_failure() {
     assert!(t.reason.contains("does not decode as Telemetry"), "{}", t.reason);
 }
 
+/// A `tracing` writer into a shared buffer.
+#[derive(Clone, Default)]
+struct Captured(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for Captured {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+#[test]
+fn truncation_emits_one_warning_naming_file_frame_and_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_log(dir.path(), "run.log", &meta(""), &frames(100));
+    let bytes = std::fs::read(&path).unwrap();
+    let last = frame_offsets(&bytes)[100];
+    std::fs::write(&path, &bytes[..last + 6]).unwrap();
+
+    let captured = Captured::default();
+    let writer = captured.clone();
+    let subscriber = tracing_subscriber::fmt().with_writer(move || writer.clone()).with_ansi(false).finish();
+    let got = tracing::subscriber::with_default(subscriber, || read_log(&path).unwrap());
+    assert_eq!(got.frames.len(), 99);
+    let text = String::from_utf8(captured.0.lock().unwrap().clone()).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 1, "{text}");
+    let want = format!(
+        "telemetry log {} is damaged at frame 100 (frame 0 is the metadata): CRC field cut short (2 of 4 bytes); \
+         kept 99 telemetry frames ({last} bytes), dropped 6 bytes",
+        path.display()
+    );
+    assert!(lines[0].contains("WARN") && lines[0].ends_with(&want), "{}", lines[0]);
+}
+
 // ---- header errors ----
 
 /// A 5-frame log with `patch` applied to its first bytes; returns the read error.
@@ -465,7 +504,10 @@ fn missing_or_corrupt_meta_and_short_files_are_errors() {
     let header_only = dir.path().join("header-only.log");
     std::fs::write(&header_only, &bytes[..16]).unwrap();
     let err = read_log(&header_only).unwrap_err();
-    assert!(matches!(&err, LogError::BadMeta { reason, .. } if reason == "the file ends after the file header"), "{err:?}");
+    assert!(
+        matches!(&err, LogError::BadMeta { reason, .. } if reason == "the file ends after the file header"),
+        "{err:?}"
+    );
 
     let cut_meta = dir.path().join("cut-meta.log");
     std::fs::write(&cut_meta, &bytes[..offsets[1] - 1]).unwrap();
@@ -515,11 +557,11 @@ fn csv_has_the_documented_columns_and_round_trips_every_value() {
         "seq,state_seq,t_s,state_t_s,theta1,theta2,theta3,theta_dot1,theta_dot2,theta_dot3,x1,x2,x_dot1,x_dot2,\
          tau1,tau2,tau3,x_d1,x_d2,e1,e2,e_norm,beta,y_a,z1,z2,z3,z_norm,y1,y2,y_norm,p1,p2,p3,p_norm,\
          phi_hat1,phi_hat2,phi_hat3,phi_hat4,phi_hat5,phi_hat6,phi_hat7,phi_hat8,phi_hat9,\
-         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault"
+         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault,fault_detail"
     );
     let names = csv_columns();
     assert_eq!(names.join(","), lines[0]);
-    assert_eq!(names.len(), 51);
+    assert_eq!(names.len(), 52);
     for (t, line) in want.iter().zip(&lines[1..]) {
         let row: Vec<&str> = line.split(',').collect();
         assert_eq!(row.len(), names.len(), "row {line}");

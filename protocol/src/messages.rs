@@ -175,5 +175,7 @@ pub struct Telemetry {
     pub flags: u32,
     /// [`fault_code`] of this tick.
     pub fault: u32,
-    pub _reserved: u32,
+    /// Kind of control-law fault when `fault` is `CONTROL_LAW` (see
+    /// `rtarm_daemon::ControlFault::code`), else 0.
+    pub fault_detail: u32,
 }

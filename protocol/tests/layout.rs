@@ -114,7 +114,7 @@ fn telemetry_layout_is_pinned() {
             ("projection_newton_steps", offset_of!(Telemetry, projection_newton_steps), 368),
             ("flags", offset_of!(Telemetry, flags), 372),
             ("fault", offset_of!(Telemetry, fault), 376),
-            ("_reserved", offset_of!(Telemetry, _reserved), 380),
+            ("fault_detail", offset_of!(Telemetry, fault_detail), 380),
         ],
     );
 }

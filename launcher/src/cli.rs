@@ -1,0 +1,379 @@
+//! The `rtarm` command line: `run` (the Section 7 scenarios, as two processes
+//! over iceoryx2 by default), `plot` and `export` (from a telemetry log).
+
+use crate::ipc_run::{default_wake, locate_binaries, run_ipc, IpcRunOptions};
+use crate::log_trace::{export_csv, plot_log, trace_from_log};
+use crate::runner::{self, RunFault, Trace};
+use crate::scenario::Scenario;
+use crate::summary::{self, IpcSummary, Summary};
+use crate::{plot, telemetry_log};
+use anyhow::Context;
+use clap::{ArgAction, Parser, Subcommand, ValueEnum};
+use rtarm_ipc::{IpcConfig, Pacing, WakeStrategy};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+const EXIT_STATUS: &str = "\
+Exit status:
+  0  every scenario ran to its end
+  1  error: bad arguments, unreadable or malformed scenario file, I/O failure
+  2  at least one scenario ended early in a controller or plant fault
+     (its summary.json and figures are still written)";
+
+/// Scenario files run when no --scenario is given, relative to the workspace root.
+const DEFAULT_SCENARIOS: [&str; 2] = ["deploy/scenarios/paper-ks2.toml", "deploy/scenarios/paper-ks0.toml"];
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "rtarm",
+    version,
+    about = "Adaptive control of a redundant planar 3-joint arm (Tatlicioglu et al. 2009, Section 7)"
+)]
+#[command(after_help = EXIT_STATUS)]
+pub struct Cli {
+    /// Log more on stderr: -v info, -vv debug, -vvv trace. Without -v, RUST_LOG applies (default: warn).
+    #[arg(short, long, action = ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run scenarios: the controller (rtarm-daemon) and the simulated plant (rtarm-plant-sim) as
+    /// two processes over iceoryx2, or in one process with --in-process. Writes
+    /// DIR/<scenario>/summary.json, the figures (PNG), the telemetry log and both processes' configs and logs.
+    #[command(after_help = EXIT_STATUS)]
+    Run(RunArgs),
+    /// Draw Figs. 1-6 and summary.json from a telemetry log.
+    Plot {
+        /// Telemetry log (telemetry.rtlog).
+        log: PathBuf,
+        /// Output directory (default: the log's directory).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
+    /// Export a telemetry log.
+    Export {
+        /// Write CSV (one row per tick, header line first).
+        #[arg(long, required = true)]
+        csv: bool,
+        /// Telemetry log (telemetry.rtlog).
+        log: PathBuf,
+        /// Output file (default: stdout).
+        #[arg(short, long, value_name = "FILE")]
+        output: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PacingArg {
+    Timer,
+    Plant,
+    Fast,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum WakeArg {
+    Spin,
+    Event,
+    SleepThenSpin,
+}
+
+impl From<PacingArg> for Pacing {
+    fn from(p: PacingArg) -> Self {
+        match p {
+            PacingArg::Timer => Pacing::Timer,
+            PacingArg::Plant => Pacing::Plant,
+            PacingArg::Fast => Pacing::Fast,
+        }
+    }
+}
+
+impl From<WakeArg> for WakeStrategy {
+    fn from(w: WakeArg) -> Self {
+        match w {
+            WakeArg::Spin => WakeStrategy::Spin,
+            WakeArg::Event => WakeStrategy::Event,
+            WakeArg::SleepThenSpin => WakeStrategy::SleepThenSpin,
+        }
+    }
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// Scenario file (TOML); repeat to run several. Default: deploy/scenarios/paper-ks2.toml and
+    /// deploy/scenarios/paper-ks0.toml, looked up in the current directory, then in the workspace
+    /// this binary was built from.
+    #[arg(long = "scenario", value_name = "FILE")]
+    scenarios: Vec<PathBuf>,
+    /// Output directory; each scenario writes into DIR/<scenario name>/.
+    #[arg(long, value_name = "DIR", default_value = "out")]
+    out: PathBuf,
+    /// Who is the clock: the controller's timer (real time), the plant (real time), or
+    /// none (lockstep as fast as possible).
+    #[arg(long, value_enum, default_value = "timer")]
+    pacing: PacingArg,
+    /// Controller wake-up strategy (default: event for timer and plant pacing, spin for fast).
+    #[arg(long, value_enum)]
+    daemon_wake: Option<WakeArg>,
+    /// Plant wake-up strategy (default: event for timer and plant pacing, spin for fast).
+    #[arg(long, value_enum)]
+    plant_wake: Option<WakeArg>,
+    /// iceoryx2 instance prefix of the service names.
+    #[arg(long, default_value = "rtarm")]
+    instance: String,
+    /// iceoryx2 root path (default: iceoryx2's).
+    #[arg(long, value_name = "DIR")]
+    iceoryx2_root: Option<PathBuf>,
+    /// iceoryx2 file prefix (default: iceoryx2's).
+    #[arg(long)]
+    iceoryx2_prefix: Option<String>,
+    /// Run controller and plant in this process, without IPC (the reference runner).
+    #[arg(long)]
+    in_process: bool,
+}
+
+/// How a batch of runs ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    Completed,
+    Faulted,
+}
+
+/// Entry point of the `rtarm` binary.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            // clap exits 2 on usage errors; here 2 means "a scenario faulted".
+            return if e.use_stderr() { ExitCode::from(1) } else { ExitCode::SUCCESS };
+        }
+    };
+    init_tracing(cli.verbose);
+    let result = match &cli.command {
+        Command::Run(args) => run(args),
+        Command::Plot { log, out } => plot_cmd(log, out.as_deref()),
+        Command::Export { csv: _, log, output } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
+    };
+    match result {
+        Ok(Outcome::Completed) => ExitCode::SUCCESS,
+        Ok(Outcome::Faulted) => ExitCode::from(2),
+        Err(e) => {
+            eprintln!("{}", error_report(&e));
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn init_tracing(verbose: u8) {
+    use std::io::IsTerminal;
+    use tracing_subscriber::EnvFilter;
+    let filter = match verbose {
+        0 => EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("warn")),
+        1 => EnvFilter::new("info"),
+        2 => EnvFilter::new("debug"),
+        _ => EnvFilter::new("trace"),
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+}
+
+/// "rtarm: error: ..." and one "caused by" line per cause whose text the line above
+/// does not already contain (several errors here print their source inline).
+fn error_report(e: &anyhow::Error) -> String {
+    let mut out = format!("rtarm: error: {e}");
+    let mut shown = e.to_string();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !shown.contains(&text) {
+            out.push_str(&format!("\n  caused by: {text}"));
+        }
+        shown = text;
+    }
+    out
+}
+
+fn plot_cmd(log: &Path, out: Option<&Path>) -> anyhow::Result<Outcome> {
+    let dir = match out {
+        Some(d) => d.to_path_buf(),
+        None => log.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+    };
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let figures = plot_log(log, &dir)?;
+    for f in &figures {
+        println!("wrote {}", f.display());
+    }
+    Ok(Outcome::Completed)
+}
+
+fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
+    let paths = if args.scenarios.is_empty() { default_scenarios() } else { args.scenarios.clone() };
+    // Load and validate every file before running any, so a typo fails fast.
+    let mut scenarios: Vec<(PathBuf, Scenario)> = Vec::with_capacity(paths.len());
+    for path in paths {
+        let s = Scenario::load(&path).with_context(|| format!("cannot load scenario file {}", path.display()))?;
+        if let Some((other, _)) = scenarios.iter().find(|(_, o)| o.name == s.name) {
+            anyhow::bail!(
+                "scenario name {:?} is used by both {} and {}; each scenario writes into {}/<name>",
+                s.name,
+                other.display(),
+                path.display(),
+                args.out.display()
+            );
+        }
+        scenarios.push((path, s));
+    }
+    let ipc = IpcConfig {
+        instance: args.instance.clone(),
+        iceoryx2_root: args.iceoryx2_root.clone(),
+        iceoryx2_prefix: args.iceoryx2_prefix.clone(),
+    };
+    ipc.validate()?;
+    let binaries = if args.in_process { None } else { Some(locate_binaries()?) };
+    if !args.in_process {
+        rtarm_ipc::shutdown::install().context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+
+    let mut summaries = Vec::with_capacity(scenarios.len());
+    for (path, s) in &scenarios {
+        let _span = tracing::info_span!("scenario", name = %s.name).entered();
+        tracing::info!(file = %path.display(), ticks = s.ticks(), "running");
+        let dir = args.out.join(&s.name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let (trace, ipc_summary) = match &binaries {
+            None => (runner::run(s).with_context(|| format!("scenario {}: cannot start the run", s.name))?, None),
+            Some((daemon_bin, plant_bin)) => {
+                let pacing: Pacing = args.pacing.into();
+                let (dw, pw) = default_wake(pacing);
+                let opts = IpcRunOptions {
+                    pacing,
+                    daemon_wake: args.daemon_wake.map_or(dw, Into::into),
+                    plant_wake: args.plant_wake.map_or(pw, Into::into),
+                    ipc: ipc.clone(),
+                    daemon_bin: daemon_bin.clone(),
+                    plant_bin: plant_bin.clone(),
+                    work_dir: dir.clone(),
+                    progress: true,
+                };
+                eprintln!(
+                    "{}: controller and plant as two processes, pacing {:?} (wake: controller {:?}, plant {:?})",
+                    s.name, opts.pacing, opts.daemon_wake, opts.plant_wake
+                );
+                let (trace, ipc_summary) = run_two_processes(s, &opts)?;
+                (trace, Some(ipc_summary))
+            }
+        };
+        let mut summary = Summary::new(s, &trace);
+        summary.ipc = ipc_summary;
+        write_outputs(s, &trace, &summary, &dir)?;
+        println!("{}", summary.human_line());
+        if let Some(i) = &summary.ipc {
+            println!(
+                "  two processes: pacing {}, {:.2} s wall, {} deadline misses, {} telemetry gaps",
+                i.pacing, i.wall_s, i.deadline_misses, i.telemetry_gaps
+            );
+        }
+        println!("  wrote {}", dir.display());
+        if let Some(fault) = &summary.fault {
+            eprintln!("rtarm: scenario {} ended early: {fault}", s.name);
+        }
+        summaries.push(summary);
+        if rtarm_ipc::shutdown::requested() {
+            eprintln!("rtarm: interrupted; remaining scenarios skipped");
+            break;
+        }
+    }
+    if let Some(line) = summary::sub_task_comparison(&summaries) {
+        println!("{line}");
+    }
+    Ok(if summaries.iter().all(|s| s.completed) { Outcome::Completed } else { Outcome::Faulted })
+}
+
+/// Runs one scenario over IPC and reads its trace back from the telemetry log
+/// it wrote (so the figures are drawn from the file a user keeps).
+fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trace, IpcSummary)> {
+    let run = run_ipc(s, opts).with_context(|| format!("scenario {}: two-process run failed", s.name))?;
+    let contents = telemetry_log::read_log(&run.log_path)?;
+    let (_, mut trace) = trace_from_log(&contents)?;
+    // A frame with a fault code is the controller's record of its safe stop, not a tick.
+    let fault_frame = contents.frames.iter().find(|f| f.fault != rtarm_protocol::fault_code::NONE);
+    if let Some(f) = fault_frame {
+        trace.samples.truncate(f.header.seq as usize);
+        let control = (f.fault == rtarm_protocol::fault_code::CONTROL_LAW)
+            .then(|| rtarm_daemon::ControlFault::from_code(f.fault_detail))
+            .flatten();
+        trace.fault = Some(match control {
+            // The same fault, worded as the in-process runner words it.
+            Some(fault) => RunFault::Controller { t_s: f.t_s, fault },
+            None => RunFault::Process(format!(
+                "controller stopped with fault code {} ({}) at t = {:.3} s; see {}",
+                f.fault,
+                fault_name(f.fault),
+                f.t_s,
+                opts.work_dir.join("daemon.log").display()
+            )),
+        });
+    } else if !run.daemon_status.success() || !run.plant_status.success() {
+        trace.fault = Some(RunFault::Process(format!(
+            "rtarm-daemon {}, rtarm-plant-sim {}; see daemon.log and plant.log in {}",
+            run.daemon_status,
+            run.plant_status,
+            opts.work_dir.display()
+        )));
+    }
+    let ipc = IpcSummary {
+        pacing: format!("{:?}", opts.pacing).to_lowercase(),
+        daemon_wake: format!("{:?}", opts.daemon_wake).to_lowercase(),
+        plant_wake: format!("{:?}", opts.plant_wake).to_lowercase(),
+        wall_s: run.wall_s,
+        deadline_misses: run.frames.last().map_or(0, |f| f.deadline_misses),
+        telemetry_gaps: run.telemetry_gaps,
+        daemon_exit: run.daemon_status.to_string(),
+        plant_exit: run.plant_status.to_string(),
+        telemetry_log: "telemetry.rtlog".to_string(),
+    };
+    Ok((trace, ipc))
+}
+
+fn fault_name(code: u32) -> &'static str {
+    use rtarm_protocol::fault_code::*;
+    match code {
+        CONTROL_LAW => "control law",
+        BAD_HEADER => "bad protocol version or instance",
+        PEER_TIMEOUT => "plant timeout",
+        BAD_SEQUENCE => "state out of sequence",
+        PLANT_FAULT => "plant fault",
+        _ => "unknown",
+    }
+}
+
+fn write_outputs(s: &Scenario, trace: &Trace, summary: &Summary, dir: &Path) -> anyhow::Result<()> {
+    summary.write_json(&dir.join("summary.json"))?;
+    let figures =
+        plot::write_figures(s, trace, dir).with_context(|| format!("scenario {}: cannot write the figures", s.name))?;
+    tracing::info!(count = figures.len(), dir = %dir.display(), "figures written");
+    Ok(())
+}
+
+/// The default scenario files: in the current directory if present there, else in
+/// the workspace this binary was built from.
+fn default_scenarios() -> Vec<PathBuf> {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let workspace = manifest.parent().unwrap_or(manifest);
+    DEFAULT_SCENARIOS
+        .iter()
+        .map(|rel| {
+            let local = PathBuf::from(rel);
+            if local.is_file() {
+                local
+            } else {
+                workspace.join(rel)
+            }
+        })
+        .collect()
+}
