@@ -310,6 +310,10 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
         }
+        let last_tick = cfg.run.ticks.is_some_and(|n| tick + 1 >= n);
+        if last_tick {
+            tel.flags |= telemetry_flags::FINAL;
+        }
         if tel_out.send(&tel)? < telemetry_subscribers {
             undelivered += 1;
         }
@@ -334,9 +338,13 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         _ => expected_seq,
     };
     cmd_out.send(&safe_command(tick, final_state_seq, command_flags::SHUTDOWN))?;
-    if let DaemonEnd::Fault { fault, detail, state_seq } = end {
-        // The tick that faulted is recorded too (the state it saw, zero torque,
-        // the fault), so no telemetry is lost.
+    if end != DaemonEnd::Completed {
+        // The stop is recorded too (the state last seen, zero torque, the fault
+        // if any), flagged FINAL, so no telemetry is lost.
+        let (fault, detail, state_seq) = match end {
+            DaemonEnd::Fault { fault, detail, state_seq } => (fault, detail, state_seq),
+            _ => (fault_code::NONE, 0, final_state_seq),
+        };
         let s = &last_state;
         let mut tel = Telemetry {
             header: Header::new(id, tick, clock::now_ns()),
@@ -349,24 +357,36 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             x_dot: s.x_dot,
             fault,
             fault_detail: detail,
-            flags: telemetry_flags::SAFE_COMMAND,
+            flags: telemetry_flags::SAFE_COMMAND | telemetry_flags::FINAL,
             deadline_misses: misses,
             ..Telemetry::default()
         };
         tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
         let _ = tel_out.send(&tel);
-        match control_fault {
-            Some(f) => tracing::error!(state_seq, fault = %f, "control law fault; safe command sent"),
-            None => tracing::error!(state_seq, fault, "fault; safe command sent"),
+        match (end, control_fault) {
+            (_, Some(f)) => tracing::error!(state_seq, fault = %f, "control law fault; safe command sent"),
+            (DaemonEnd::Fault { .. }, None) => tracing::error!(state_seq, fault, "fault; safe command sent"),
+            _ => tracing::info!(state_seq, end = ?end, "stopping; safe command sent"),
         }
     }
     reporter.finish(window);
-    // Let a subscriber that is still reading see the last messages before the
-    // publisher (and its shared memory) goes away.
-    linger(&tel_out, Duration::from_millis(200));
+    wait_for_recorders(&tel_out, TELEMETRY_LINGER);
     Ok(DaemonReport { end, ticks: tick, deadline_misses: misses, telemetry_undelivered: undelivered })
 }
 
-fn linger(_tel: &Outbox<Telemetry>, d: Duration) {
-    std::thread::sleep(d);
+/// Longest wait for the telemetry subscribers to read the FINAL message and leave.
+pub const TELEMETRY_LINGER: Duration = Duration::from_secs(2);
+
+/// iceoryx2 drops the samples a subscriber has not read once their publisher
+/// is gone, so the daemon waits until every telemetry subscriber has
+/// disconnected (a recorder does after reading the FINAL message), at most `limit`.
+fn wait_for_recorders(tel: &Outbox<Telemetry>, limit: Duration) {
+    let end = std::time::Instant::now() + limit;
+    while tel.subscribers() > 0 {
+        if std::time::Instant::now() >= end {
+            tracing::warn!(subscribers = tel.subscribers(), "telemetry subscribers still connected at exit; they may miss the last messages");
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }

@@ -300,10 +300,9 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
     let run = run_ipc(s, opts).with_context(|| format!("scenario {}: two-process run failed", s.name))?;
     let contents = telemetry_log::read_log(&run.log_path)?;
     let (_, mut trace) = trace_from_log(&contents)?;
-    // A frame with a fault code is the controller's record of its safe stop, not a tick.
+    // A frame with a fault code is the controller's record of its safe stop.
     let fault_frame = contents.frames.iter().find(|f| f.fault != rtarm_protocol::fault_code::NONE);
     if let Some(f) = fault_frame {
-        trace.samples.truncate(f.header.seq as usize);
         let control = (f.fault == rtarm_protocol::fault_code::CONTROL_LAW)
             .then(|| rtarm_daemon::ControlFault::from_code(f.fault_detail))
             .flatten();

@@ -197,9 +197,14 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let silence_limit = Duration::from_secs(15);
     let mut forwarded_signal = false;
     let mut exited: Option<Instant> = None;
+    let mut tel_in = Some(tel_in);
+    let mut final_at: Option<Instant> = None;
     loop {
         let mut got = false;
-        while let Some(m) = tel_in.try_recv()? {
+        while let Some(m) = match &tel_in {
+            Some(inbox) => inbox.try_recv()?,
+            None => None,
+        } {
             got = true;
             if m.header.seq > next_seq {
                 gaps += m.header.seq - next_seq;
@@ -207,6 +212,11 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
             next_seq = m.header.seq + 1;
             writer.append(&m)?;
             frames.push(m);
+            if m.flags & rtarm_protocol::telemetry_flags::FINAL != 0 {
+                // The controller waits for its recorders to leave before it exits.
+                tel_in = None;
+                final_at = Some(Instant::now());
+            }
         }
         if got {
             last_message = Instant::now();
@@ -217,6 +227,10 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
             forwarded_signal = true;
         }
         let done = daemon.try_wait()?.is_some() && plant.try_wait()?.is_some();
+        if final_at.is_some_and(|t| t.elapsed() > Duration::from_secs(5)) {
+            // The processes had 5 s to stop after the last message: stop() below ends them.
+            break;
+        }
         if done {
             // Both gone: one more drain after a short pause, then stop.
             match exited {
@@ -226,7 +240,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
             }
         }
         if !got {
-            if last_message.elapsed() > silence_limit && !done {
+            if last_message.elapsed() > silence_limit && !done && tel_in.is_some() {
                 let _ = stop(&mut daemon, Duration::from_secs(2));
                 let _ = stop(&mut plant, Duration::from_secs(2));
                 bail!(
@@ -256,7 +270,6 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let daemon_status = stop(&mut daemon, Duration::from_secs(2))?;
     let plant_status = stop(&mut plant, Duration::from_secs(2))?;
     writer.finish()?;
-    drop(tel_in);
     drop(node);
     if !rtarm_ipc::cleanup_domain(&o.ipc)? {
         tracing::warn!("other iceoryx2 nodes are alive in this domain; its management segment is left in place");

@@ -48,9 +48,11 @@ pub fn sample_from_wire(t: &Telemetry) -> Sample {
     }
 }
 
-/// The scenario embedded in a log and the [`Trace`] of its frames. `phi_true` is
-/// that of the scenario's plant; `fault` is `None` (the caller decides what
-/// counts as a fault: see the frames' `fault` codes and the log's truncation).
+/// The scenario embedded in a log and the [`Trace`] of its control ticks (a
+/// frame flagged `SAFE_COMMAND` records the controller's stop, not a tick, and
+/// is left out). `phi_true` is that of the scenario's plant; `fault` is `None`
+/// (the caller decides what counts as a fault: see the frames' `fault` codes and
+/// the log's truncation).
 pub fn trace_from_log(contents: &LogContents) -> anyhow::Result<(Scenario, Trace)> {
     let meta = &contents.meta;
     let origin = format!("the scenario embedded in the telemetry log (scenario-name {:?})", meta.scenario_name);
@@ -72,7 +74,12 @@ pub fn trace_from_log(contents: &LogContents) -> anyhow::Result<(Scenario, Trace
     )
     .with_context(|| format!("scenario {}: cannot build the plant", scenario.name))?
     .phi();
-    let samples = contents.frames.iter().map(sample_from_wire).collect();
+    let samples = contents
+        .frames
+        .iter()
+        .filter(|f| f.flags & rtarm_protocol::telemetry_flags::SAFE_COMMAND == 0)
+        .map(sample_from_wire)
+        .collect();
     Ok((scenario, Trace { samples, phi_true, fault: None }))
 }
 

@@ -133,7 +133,8 @@ fn telemetry(k: u64) -> Telemetry {
         round_trip_ns: g.int(),
         deadline_misses: g.int(),
         projection_newton_steps: g.int() as u32,
-        flags: g.int() as u32,
+        // Any bits but SAFE_COMMAND, which marks a stop record rather than a tick.
+        flags: (g.int() as u32) & !telemetry_flags::SAFE_COMMAND,
         fault: g.int() as u32,
         fault_detail: g.int() as u32,
     }
@@ -613,9 +614,13 @@ fn trace_from_log_parses_the_scenario_and_copies_every_field() {
     let text = paper_ks2_text();
     let mut want = frames(200);
     want[0].flags = telemetry_flags::PROJECTION_ACTIVE;
-    want[1].flags = !telemetry_flags::PROJECTION_ACTIVE;
+    want[1].flags = !(telemetry_flags::PROJECTION_ACTIVE | telemetry_flags::SAFE_COMMAND);
     let contents = LogContents { meta: meta(&text), frames: want.clone(), truncation: None };
     let (scenario, trace) = trace_from_log(&contents).unwrap();
+    // A stop record (SAFE_COMMAND) is not a control tick.
+    let mut with_stop = contents.clone();
+    with_stop.frames.push(Telemetry { flags: telemetry_flags::SAFE_COMMAND | telemetry_flags::FINAL, ..want[199] });
+    assert_eq!(trace_from_log(&with_stop).unwrap().1.samples.len(), 200);
     let expected = Scenario::parse(&text, "paper-ks2.toml").unwrap();
     assert_eq!(scenario, expected);
     assert_eq!(scenario.name, "paper-ks2");

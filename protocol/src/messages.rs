@@ -103,8 +103,14 @@ pub mod telemetry_flags {
     pub const PROJECTION_ACTIVE: u32 = 1 << 0;
     /// This tick's deadline was missed (timer pacing).
     pub const DEADLINE_MISSED: u32 = 1 << 1;
-    /// The command of this tick is the safe command (see `fault`).
+    /// This message records the controller's safe stop, not a control tick: the
+    /// command sent was the safe command (see `fault`; 0 for a stop by signal or
+    /// by the plant's shutdown).
     pub const SAFE_COMMAND: u32 = 1 << 2;
+    /// The controller's last telemetry message. A recorder that has read it
+    /// disconnects; the controller waits for that (bounded) before it exits,
+    /// because iceoryx2 drops the unread samples of a publisher that is gone.
+    pub const FINAL: u32 = 1 << 3;
 }
 
 /// Values of [`Telemetry::fault`] (0 = none).

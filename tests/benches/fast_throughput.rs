@@ -70,7 +70,8 @@ fn parse_args() -> Result<Option<Args>> {
         args.reps = 1;
     }
     if let Some(n) = reps {
-        args.reps = n.parse().ok().filter(|&n| n >= 1).with_context(|| format!("--reps = {n:?}: must be an integer >= 1"))?;
+        args.reps =
+            n.parse().ok().filter(|&n| n >= 1).with_context(|| format!("--reps = {n:?}: must be an integer >= 1"))?;
     }
     Ok(Some(args))
 }
@@ -144,7 +145,12 @@ fn run() -> Result<()> {
         ensure!(run.daemon_status.success(), "repetition {}: rtarm-daemon exited with {}", i + 1, run.daemon_status);
         ensure!(run.plant_status.success(), "repetition {}: rtarm-plant-sim exited with {}", i + 1, run.plant_status);
         ensure!(run.telemetry_gaps == 0, "repetition {}: {} telemetry frames lost", i + 1, run.telemetry_gaps);
-        ensure!(run.frames.len() as u64 == ticks, "repetition {}: {} telemetry frames, expected {ticks}", i + 1, run.frames.len());
+        ensure!(
+            run.frames.len() as u64 == ticks,
+            "repetition {}: {} telemetry frames, expected {ticks}",
+            i + 1,
+            run.frames.len()
+        );
         let (first, last) = (run.frames[0].header.stamp_ns, run.frames[run.frames.len() - 1].header.stamp_ns);
         let loop_s = last.saturating_sub(first) as f64 / 1e9;
         let frames = run.frames.len() as u64;
@@ -270,5 +276,6 @@ fn write_json(
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    std::fs::write(out, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("cannot write {}", out.display()))
+    std::fs::write(out, serde_json::to_string_pretty(&doc)? + "\n")
+        .with_context(|| format!("cannot write {}", out.display()))
 }

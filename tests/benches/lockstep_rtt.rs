@@ -194,7 +194,8 @@ fn run_mode(scenario: &Scenario, plant_bin: &Path, mode: Mode) -> Result<ModeRes
     pcfg.run.ticks = Some(ticks);
     let plant_toml = d.work.path().join("plant.toml");
     let plant_log = d.work.path().join("plant.log");
-    std::fs::write(&plant_toml, toml::to_string(&pcfg)?).with_context(|| format!("cannot write {}", plant_toml.display()))?;
+    std::fs::write(&plant_toml, toml::to_string(&pcfg)?)
+        .with_context(|| format!("cannot write {}", plant_toml.display()))?;
 
     let (measured, status) = {
         let node = rtarm_ipc::open_node(&ipc, "rtarm-bench-controller")?;
@@ -317,7 +318,10 @@ const QUANTILES: [(&str, f64); 4] = [("p50", 0.5), ("p90", 0.9), ("p99", 0.99), 
 fn print_table(results: &[ModeResult]) {
     println!();
     println!("lockstep round trip (command published -> state received), us");
-    println!("{:<6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8}", "mode", "samples", "p50", "p90", "p99", "p99.9", "max", "mean");
+    println!(
+        "{:<6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8}",
+        "mode", "samples", "p50", "p90", "p99", "p99.9", "max", "mean"
+    );
     for r in results {
         let h = &r.rtt;
         let q: Vec<String> = QUANTILES.iter().map(|(_, q)| format!("{:>8.2}", us(h.value_at_quantile(*q)))).collect();
@@ -381,5 +385,6 @@ fn write_json(out: &Path, scenario: &Scenario, quick: bool, results: &[ModeResul
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    std::fs::write(out, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("cannot write {}", out.display()))
+    std::fs::write(out, serde_json::to_string_pretty(&doc)? + "\n")
+        .with_context(|| format!("cannot write {}", out.display()))
 }
