@@ -44,7 +44,10 @@ fn main() -> ExitCode {
         eprintln!("rtarm-daemon: error: cannot install the signal handler: {e}");
         return ExitCode::from(1);
     }
-    match run(&cfg) {
+    let result = run(&cfg);
+    // Best effort: if this was the last node of the domain, leave nothing behind.
+    let _ = rtarm_ipc::cleanup_domain(&cfg.ipc);
+    match result {
         Ok(r) => {
             tracing::info!(end = ?r.end, ticks = r.ticks, deadline_misses = r.deadline_misses,
                 telemetry_undelivered = r.telemetry_undelivered, "daemon stopped");

@@ -370,6 +370,15 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
     }
     reporter.finish(window);
+    // Before exiting, the plant must have read the last command (iceoryx2 drops
+    // the unread samples of a publisher that is gone): wait for the plant's last
+    // state or for the plant to leave, unless that last state has been seen.
+    if end != DaemonEnd::PlantShutdown {
+        let peer = state_in.wait_for_last(Duration::from_millis(t.peer_timeout_ms), |s| s.status & state_status::SHUTDOWN != 0)?;
+        if peer == rtarm_ipc::PeerEnd::Timeout {
+            tracing::warn!(timeout_ms = t.peer_timeout_ms, "the plant neither acknowledged the shutdown command nor left");
+        }
+    }
     wait_for_recorders(&tel_out, TELEMETRY_LINGER);
     Ok(DaemonReport { end, ticks: tick, deadline_misses: misses, telemetry_undelivered: undelivered })
 }

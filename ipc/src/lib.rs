@@ -15,4 +15,4 @@ pub mod ports;
 pub mod shutdown;
 
 pub use config::{period_ns, IpcConfig, IpcConfigError, Pacing, RunLimits, TimingConfig, WakeStrategy};
-pub use ports::{cleanup_domain, open_node, Inbox, IpcError, Node, Outbox, PubSubSettings, Received};
+pub use ports::{cleanup_domain, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};

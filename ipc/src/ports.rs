@@ -218,6 +218,14 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Outbox<T> {
     }
 }
 
+/// How [`Inbox::wait_for_last`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeerEnd {
+    LastMessage,
+    Gone,
+    Timeout,
+}
+
 /// What a wait on an [`Inbox`] ended with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Received<T> {
@@ -305,7 +313,13 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                         return Ok(Received::Shutdown);
                     }
                     let slice = Duration::from_nanos(deadline_ns - now).min(EVENT_SLICE);
-                    listener.timed_wait(|_| {}, slice).map_err(|_| IpcError::Wait)?;
+                    match listener.timed_wait(|_| {}, slice) {
+                        Ok(_) => {}
+                        // A signal (SIGINT/SIGTERM of our own handler) interrupted the
+                        // wait: go round, the shutdown flag is checked above.
+                        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                        Err(_) => return Err(IpcError::Wait),
+                    }
                 }
                 (WakeStrategy::SleepThenSpin, _) => match expected_ns {
                     Some(exp) if now + self.margin_ns < exp => {
@@ -315,6 +329,35 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                 },
                 _ => std::hint::spin_loop(),
             }
+        }
+    }
+
+    /// Number of publishers currently connected to the service.
+    pub fn publishers(&self) -> usize {
+        self._service.dynamic_config().number_of_publishers()
+    }
+
+    /// After this side has sent its last message: waits until the peer's last
+    /// message arrives (`is_last`), or the peer's publisher is gone, or `limit`
+    /// passes. iceoryx2 drops the samples a subscriber has not read once their
+    /// publisher is gone, so a side must not exit before its peer has read its
+    /// last message; seeing the peer's last message (or the peer leaving) shows
+    /// that the peer is done reading.
+    pub fn wait_for_last(&self, limit: Duration, is_last: impl Fn(&T) -> bool) -> Result<PeerEnd, IpcError> {
+        let end = clock::now_ns() + limit.as_nanos() as u64;
+        loop {
+            while let Some(m) = self.try_recv()? {
+                if is_last(&m) {
+                    return Ok(PeerEnd::LastMessage);
+                }
+            }
+            if self.publishers() == 0 {
+                return Ok(PeerEnd::Gone);
+            }
+            if clock::now_ns() >= end {
+                return Ok(PeerEnd::Timeout);
+            }
+            std::thread::sleep(Duration::from_micros(200));
         }
     }
 

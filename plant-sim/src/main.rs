@@ -45,7 +45,10 @@ fn main() -> ExitCode {
         eprintln!("rtarm-plant-sim: error: cannot install the signal handler: {e}");
         return ExitCode::from(1);
     }
-    match serve(&cfg) {
+    let result = serve(&cfg);
+    // Best effort: if this was the last node of the domain, leave nothing behind.
+    let _ = rtarm_ipc::cleanup_domain(&cfg.ipc);
+    match result {
         Ok(report) => {
             tracing::info!(end = ?report.end, states = report.states, stale_commands = report.stale_commands, "plant stopped");
             debug_assert!(matches!(report.end, ServeEnd::Completed | ServeEnd::ControllerShutdown | ServeEnd::Signal));

@@ -130,7 +130,9 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     let mut next_report = t0 + 1_000_000_000;
     let mut window_ticks: u64 = 0;
 
-    let end = loop {
+    // Every way out of the loop names the end, the status bits of the plant's
+    // last state, and whether the controller's last command has been seen.
+    let (end, final_status, controller_done): (Result<ServeEnd, ServeError>, u32, bool) = loop {
         // Wait for the command that answers state `seq`.
         let timeout_ms = if seq == 0 { t.startup_timeout_ms } else { t.peer_timeout_ms };
         let deadline = published_ns + timeout_ms * 1_000_000;
@@ -141,25 +143,16 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         let cmd = match cmd_in.recv_until(deadline, expected)? {
             Received::Message(c) => c,
             Received::Timeout => {
-                let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::COMM_LOST, &state);
-                return Err(ServeError::ControllerTimeout { seq, timeout_ms });
+                break (Err(ServeError::ControllerTimeout { seq, timeout_ms }), state_status::COMM_LOST, false);
             }
-            Received::Shutdown => {
-                publish(seq + 1, state_status::SHUTDOWN, &state)?;
-                break ServeEnd::Signal;
-            }
+            Received::Shutdown => break (Ok(ServeEnd::Signal), 0, false),
         };
         if cmd.header.protocol_version != PROTOCOL_VERSION || cmd.header.instance_id != id {
-            let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::PLANT_FAULT, &state);
-            return Err(ServeError::BadHeader {
-                seq,
-                got: cmd.header.protocol_version,
-                instance: cmd.header.instance_id,
-                ours: id,
-            });
+            let e = ServeError::BadHeader { seq, got: cmd.header.protocol_version, instance: cmd.header.instance_id, ours: id };
+            break (Err(e), state_status::PLANT_FAULT, false);
         }
         if cmd.flags & command_flags::SHUTDOWN != 0 {
-            break ServeEnd::ControllerShutdown;
+            break (Ok(ServeEnd::ControllerShutdown), 0, true);
         }
         if cmd.state_seq != seq {
             // An answer to an older state (it arrived after we moved on): not ours to apply.
@@ -170,20 +163,15 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         let tau = if cmd.mode == command_mode::CONTROL { VecN::from(cmd.tau) } else { VecN::zeros() };
 
         if cfg.run.ticks.is_some_and(|n| seq + 1 >= n) {
-            // The last state has been answered. Tell a controller without a tick
-            // limit that the run is over.
-            publish(seq + 1, state_status::SHUTDOWN, &state)?;
-            break ServeEnd::Completed;
+            // The last state has been answered.
+            break (Ok(ServeEnd::Completed), 0, false);
         }
         if t.pacing == Pacing::Plant {
             clock::wait_until_ns(t0 + (seq + 1) * period_ns, t.wake, margin_ns);
         }
         state = match plant.step(&tau, period_s) {
             Ok(s) => s,
-            Err(fault) => {
-                let _ = publish(seq + 1, state_status::SHUTDOWN | state_status::PLANT_FAULT, &state);
-                return Err(ServeError::Integration { seq, fault });
-            }
+            Err(fault) => break (Err(ServeError::Integration { seq, fault }), state_status::PLANT_FAULT, false),
         };
         seq += 1;
         published_ns = publish(seq, 0, &state)?;
@@ -199,5 +187,17 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
             }
         }
     };
-    Ok(ServeReport { end, states: seq + 1, stale_commands: stale })
+
+    // The plant's last state (the last good one) says that it stops. Before the
+    // plant exits, the controller must have read it: wait for the controller's
+    // last command or for the controller to leave (docs/protocol.md, Shutdown).
+    publish(seq + 1, state_status::SHUTDOWN | final_status, &state)?;
+    if !controller_done {
+        let peer = cmd_in.wait_for_last(Duration::from_millis(t.peer_timeout_ms), |c| c.flags & command_flags::SHUTDOWN != 0)?;
+        if peer == rtarm_ipc::PeerEnd::Timeout {
+            tracing::warn!(timeout_ms = t.peer_timeout_ms, "the controller neither acknowledged the plant's shutdown nor left");
+        }
+    }
+    let end = end?;
+    Ok(ServeReport { end, states: seq + 2, stale_commands: stale })
 }

@@ -80,3 +80,67 @@ pub fn paper_scenario(duration_s: Option<f64>) -> rtarm_launcher::scenario::Scen
     }
     s
 }
+
+/// A running rtarm binary with its stderr captured to a file.
+pub struct Proc {
+    pub child: std::process::Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    /// Sends a signal (SIGTERM, SIGINT, ...).
+    pub fn signal(&self, sig: i32) {
+        let status = std::process::Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .expect("kill(1) runs");
+        assert!(status.success(), "kill -{sig} {} failed", self.child.id());
+    }
+
+    /// Waits for the exit, at most `limit`; kills the process and panics on timeout.
+    pub fn wait(&mut self, limit: std::time::Duration) -> std::process::ExitStatus {
+        let end = std::time::Instant::now() + limit;
+        loop {
+            if let Some(st) = self.child.try_wait().expect("try_wait") {
+                return st;
+            }
+            if std::time::Instant::now() > end {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!("process did not exit within {limit:?}; its log:\n{}", self.log_text());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Writes `config` as TOML into the domain's work directory and starts `bin --config FILE`.
+pub fn spawn(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize) -> Proc {
+    let cfg_path = d.work.path().join(format!("{name}.toml"));
+    std::fs::write(&cfg_path, toml::to_string(config).expect("config serialises")).unwrap();
+    let log = d.work.path().join(format!("{name}.log"));
+    let child = std::process::Command::new(bin)
+        .arg("--config")
+        .arg(&cfg_path)
+        .env("RUST_LOG", "info")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
+    Proc { child, log }
+}
