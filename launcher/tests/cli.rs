@@ -364,3 +364,55 @@ fn usage_error_exits_1_and_help_documents_the_exit_status() {
     let help = text(&help.stdout);
     assert!(help.contains("Exit status") && help.contains("2  at least one scenario ended early"), "{help}");
 }
+
+#[test]
+fn sigint_stops_a_timer_run_cleanly_and_still_writes_the_outputs() {
+    let tmp = TempDir::new("sigint");
+    let name = format!("cli-sigint-{}", std::process::id());
+    // The full 45 s scenario; interrupted after about 1.5 s.
+    let body = replace_once(&paper_scenario("paper-ks2.toml"), "name = \"paper-ks2\"", &format!("name = \"{name}\""));
+    let scenario = tmp.path().join("long.toml");
+    std::fs::write(&scenario, body).unwrap();
+    let out_dir = tmp.path().join("out");
+    let root = out_dir.with_extension("iox2");
+    std::fs::create_dir_all(&root).unwrap();
+    let prefix = format!("rtsig{}_", std::process::id());
+    let child = Command::new(RTARM)
+        .args(["run", "--pacing", "timer", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out_dir)
+        .args(["--instance", &format!("sigint-{}", std::process::id()), "--iceoryx2-prefix", &prefix])
+        .arg("--iceoryx2-root")
+        .arg(&root)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let started = std::time::Instant::now();
+    let out = child.wait_with_output().unwrap();
+    assert!(started.elapsed().as_secs_f64() < 10.0, "rtarm took {:?} to stop", started.elapsed());
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    // An interrupted scenario is incomplete: exit 2, and its outputs are written.
+    assert_eq!(out.status.code(), Some(2), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stdout.contains("INCOMPLETE"), "{stdout}");
+    let dir = out_dir.join(&name);
+    let s = read_summary(&dir);
+    assert_eq!(s["completed"], false);
+    let ticks = s["ticks"].as_u64().unwrap();
+    assert!(ticks > 100 && ticks < 45_001, "ticks {ticks}");
+    assert_eq!(s["ipc"]["daemon_exit"], "exit status: 0");
+    assert_eq!(s["ipc"]["plant_exit"], "exit status: 0");
+    assert_eq!(s["ipc"]["telemetry_gaps"], 0);
+    assert_png(&dir.join("fig3_tracking_error.png"));
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    assert!(shm.is_empty(), "iceoryx2 residue in /dev/shm: {shm:?}");
+}
