@@ -144,3 +144,34 @@ pub fn spawn(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize)
         .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
     Proc { child, log }
 }
+
+/// Options of a two-process run of `pacing` in this domain, with the default
+/// wake-up strategies and the built binaries.
+pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_launcher::ipc_run::IpcRunOptions {
+    use rtarm_launcher::ipc_run::{default_wake, locate_binaries, IpcRunOptions};
+    let (daemon_bin, plant_bin) = locate_binaries().expect("binaries are built");
+    let (daemon_wake, plant_wake) = default_wake(pacing);
+    IpcRunOptions {
+        pacing,
+        daemon_wake,
+        plant_wake,
+        ipc: d.ipc(),
+        daemon_bin,
+        plant_bin,
+        work_dir: d.work.path().to_path_buf(),
+        progress: false,
+    }
+}
+
+/// Asserts that the ticks of an IPC run equal the in-process trace bit for bit
+/// (Debug formatting of f64 is exact, so equal strings mean equal bits,
+/// including the sign of zero).
+pub fn assert_bit_identical(ipc: &[rtarm_protocol::Telemetry], inproc: &rtarm_launcher::runner::Trace) {
+    use rtarm_launcher::log_trace::sample_from_wire;
+    assert_eq!(ipc.len(), inproc.samples.len(), "tick count");
+    for (k, (w, s)) in ipc.iter().zip(&inproc.samples).enumerate() {
+        assert_eq!(format!("{:?}", sample_from_wire(w)), format!("{s:?}"), "tick {k} differs");
+        assert_eq!(w.state_seq, k as u64, "state sequence number of tick {k}");
+        assert_eq!(w.header.seq, k as u64, "telemetry sequence number of tick {k}");
+    }
+}

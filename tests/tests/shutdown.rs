@@ -3,34 +3,19 @@
 //! nothing of the iceoryx2 domain is left.
 
 use rtarm_ipc::{open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, default_wake, locate_binaries, plant_config, IpcRunOptions};
+use rtarm_launcher::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{fault_code, telemetry_flags, Instance, Telemetry};
-use rtarm_system_tests::{paper_scenario, spawn, Domain};
+use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::Duration;
 
 const SIGINT: i32 = 2;
 const SIGTERM: i32 = 15;
 
-fn options(d: &Domain) -> IpcRunOptions {
-    let (daemon_bin, plant_bin) = locate_binaries().expect("binaries are built");
-    let (daemon_wake, plant_wake) = default_wake(Pacing::Timer);
-    IpcRunOptions {
-        pacing: Pacing::Timer,
-        daemon_wake,
-        plant_wake,
-        ipc: d.ipc(),
-        daemon_bin,
-        plant_bin,
-        work_dir: d.work.path().to_path_buf(),
-        progress: false,
-    }
-}
-
 /// Starts both processes without a tick limit, records telemetry for `run_for`,
 /// signals `victim` and returns (daemon exit, plant exit, frames, daemon log, plant log).
 fn run_and_signal(victim: &str, sig: i32) -> (std::process::ExitStatus, std::process::ExitStatus, Vec<Telemetry>, String, String) {
     let d = Domain::new(&format!("stop_{victim}_{sig}"));
-    let o = options(&d);
+    let o = ipc_options(&d, Pacing::Timer);
     let s = paper_scenario(None);
     let mut dc = daemon_config(&s, &o);
     dc.run.ticks = None;

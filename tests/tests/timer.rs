@@ -4,33 +4,10 @@
 //! misses deadlines; the misses are counted and reported.
 
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::{default_wake, locate_binaries, run_ipc, IpcRunOptions};
-use rtarm_launcher::log_trace::sample_from_wire;
+use rtarm_launcher::ipc_run::run_ipc;
 use rtarm_launcher::runner;
 use rtarm_protocol::telemetry_flags;
-use rtarm_system_tests::{paper_scenario, Domain};
-
-fn options(d: &Domain, pacing: Pacing) -> IpcRunOptions {
-    let (daemon_bin, plant_bin) = locate_binaries().expect("binaries are built");
-    let (daemon_wake, plant_wake) = default_wake(pacing);
-    IpcRunOptions {
-        pacing,
-        daemon_wake,
-        plant_wake,
-        ipc: d.ipc(),
-        daemon_bin,
-        plant_bin,
-        work_dir: d.work.path().to_path_buf(),
-        progress: false,
-    }
-}
-
-fn assert_bit_identical(ipc: &[rtarm_protocol::Telemetry], inproc: &runner::Trace) {
-    assert_eq!(ipc.len(), inproc.samples.len(), "tick count");
-    for (k, (w, s)) in ipc.iter().zip(&inproc.samples).enumerate() {
-        assert_eq!(format!("{:?}", sample_from_wire(w)), format!("{s:?}"), "tick {k} differs");
-    }
-}
+use rtarm_system_tests::{assert_bit_identical, ipc_options as options, paper_scenario, Domain};
 
 /// Deadline misses are counted consistently: the running count in the last
 /// message equals the number of messages flagged DEADLINE_MISSED.
