@@ -11,7 +11,10 @@ use crate::config::ControllerConfig;
 use crate::controller::{ArmState, Controller, StepOutput};
 use crate::stats::{Reporter, Window};
 use iceoryx2::prelude::BackpressureStrategy;
-use rtarm_ipc::{clock, shutdown, Inbox, IpcConfig, Outbox, Pacing, PubSubSettings, Received, RunLimits, TimingConfig};
+use rtarm_ipc::{
+    clock, shutdown, Inbox, IpcConfig, OverrunPolicy, Outbox, Pacing, PubSubSettings, RealtimeConfig, Received, RunLimits,
+    TimingConfig,
+};
 use rtarm_model::{VecM, VecN};
 use rtarm_protocol::{
     command_flags, command_mode, fault_code, state_status, telemetry_flags, Header, JointState, Telemetry,
@@ -29,7 +32,31 @@ pub struct DaemonConfig {
     pub timing: TimingConfig,
     #[serde(default)]
     pub run: RunLimits,
+    /// Real-time setup of the control thread (absent: plain SCHED_OTHER).
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+    /// Fault injection for tests of the timing machinery. Never set in production.
+    #[serde(default, skip_serializing_if = "TestHooks::is_off")]
+    pub test_hooks: TestHooks,
     pub controller: ControllerConfig,
+}
+
+/// `[test-hooks]`: makes one tick artificially late, to test the overrun policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct TestHooks {
+    /// Index of the tick to delay.
+    #[serde(default)]
+    pub late_tick: Option<u64>,
+    /// How long that tick busy-waits before it publishes its command, µs.
+    #[serde(default)]
+    pub late_by_us: u64,
+}
+
+impl TestHooks {
+    fn is_off(&self) -> bool {
+        self.late_tick.is_none()
+    }
 }
 
 /// Errors of the daemon config file.
@@ -67,6 +94,14 @@ impl DaemonConfig {
         self.ipc.validate().map_err(ValidateError::Ipc)?;
         self.timing.validate(rtarm_ipc::period_ns(self.controller.rate_hz)).map_err(ValidateError::Ipc)?;
         self.run.validate().map_err(ValidateError::Ipc)?;
+        self.realtime.validate().map_err(ValidateError::Ipc)?;
+        if self.test_hooks.late_by_us > 10_000_000 {
+            return Err(ValidateError::Ipc(rtarm_ipc::IpcConfigError::OutOfRange {
+                field: "test-hooks.late-by-us",
+                value: self.test_hooks.late_by_us,
+                bound: "late-by-us <= 10000000",
+            }));
+        }
         Ok(())
     }
 }
@@ -96,6 +131,8 @@ pub struct DaemonReport {
     pub end: DaemonEnd,
     pub ticks: u64,
     pub deadline_misses: u64,
+    /// Periods passed over by the `skip` overrun policy.
+    pub skipped_periods: u64,
     /// Telemetry messages that reached no subscriber although one was connected
     /// at start (discard back-pressure).
     pub telemetry_undelivered: u64,
@@ -187,8 +224,11 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         if t.pacing == Pacing::Fast { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
     let tel_out = Outbox::<Telemetry>::open(&node, &instance.telemetry_service(), None, PubSubSettings::TELEMETRY, telemetry_backpressure)?;
     let mut controller = Controller::new(cfg.controller)?;
+    // The reporter thread first: it must not inherit the loop's real-time policy.
     let mut reporter = Reporter::start().map_err(DaemonError::Stats)?;
     let mut window = Window::new();
+    let rt = rtarm_ipc::rt::apply(&cfg.realtime);
+    rt.log("rtarm-daemon");
     tracing::info!(pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.controller.rate_hz, ticks = ?cfg.run.ticks, "waiting for the plant");
 
     let safe_command = |seq: u64, state_seq: u64, flags: u32| TorqueCommand {
@@ -204,7 +244,13 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         Received::Message(m) => m,
         Received::Shutdown => {
             reporter.finish(window);
-            return Ok(DaemonReport { end: DaemonEnd::Signal, ticks: 0, deadline_misses: 0, telemetry_undelivered: 0 });
+            return Ok(DaemonReport {
+                end: DaemonEnd::Signal,
+                ticks: 0,
+                deadline_misses: 0,
+                skipped_periods: 0,
+                telemetry_undelivered: 0,
+            });
         }
         Received::Timeout => {
             return Err(DaemonError::NoPlant { service: instance.state_service(), timeout_ms: t.startup_timeout_ms });
@@ -217,6 +263,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut pending = Some(first);
     let mut expected_seq = first.header.seq;
     let mut tick: u64 = 0;
+    // Index of the next deadline on the grid t0 + slot T (timer pacing).
+    let mut slot: u64 = 0;
+    let mut skipped: u64 = 0;
     let mut misses: u64 = 0;
     let mut undelivered: u64 = 0;
     let mut last_cmd_ns: Option<u64> = None;
@@ -229,7 +278,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         // 1. Trigger.
         let scheduled = match t.pacing {
             Pacing::Timer => {
-                let d = t0 + tick * period_ns;
+                let d = t0 + slot * period_ns;
                 clock::wait_until_ns(d, t.wake, margin_ns);
                 Some(d)
             }
@@ -291,6 +340,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             tau: [0.0; rtarm_protocol::N_JOINTS],
         };
         cmd.tau.copy_from_slice(out.tau.as_slice());
+        if cfg.test_hooks.late_tick == Some(tick) {
+            clock::spin_until_ns(clock::now_ns() + cfg.test_hooks.late_by_us * 1000);
+        }
         let cmd_ns = clock::now_ns();
         cmd.header.stamp_ns = cmd_ns;
         cmd_out.send(&cmd)?;
@@ -307,6 +359,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         tel.compute_ns = compute_ns;
         tel.round_trip_ns = round_trip.unwrap_or(0);
         tel.deadline_misses = misses;
+        tel.rt_flags = rt.flags;
+        tel.rt_priority = rt.priority;
+        tel.skipped_periods = skipped;
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
         }
@@ -321,6 +376,16 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         last_cmd_ns = Some(cmd_ns);
         tick += 1;
         expected_seq = h.seq + 1;
+        slot += 1;
+        if t.pacing == Pacing::Timer && t.overrun == OverrunPolicy::Skip {
+            // Next deadline: the first grid point still in the future.
+            let now = clock::now_ns();
+            let next_free = (now.saturating_sub(t0)) / period_ns + 1;
+            if next_free > slot {
+                skipped += next_free - slot;
+                slot = next_free;
+            }
+        }
 
         if cfg.run.ticks.is_some_and(|n| tick >= n) {
             break DaemonEnd::Completed;
@@ -359,6 +424,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             fault_detail: detail,
             flags: telemetry_flags::SAFE_COMMAND | telemetry_flags::FINAL,
             deadline_misses: misses,
+            skipped_periods: skipped,
+            rt_flags: rt.flags,
+            rt_priority: rt.priority,
             ..Telemetry::default()
         };
         tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
@@ -380,7 +448,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
     }
     wait_for_recorders(&tel_out, TELEMETRY_LINGER);
-    Ok(DaemonReport { end, ticks: tick, deadline_misses: misses, telemetry_undelivered: undelivered })
+    Ok(DaemonReport { end, ticks: tick, deadline_misses: misses, skipped_periods: skipped, telemetry_undelivered: undelivered })
 }
 
 /// Longest wait for the telemetry subscribers to read the FINAL message and leave.

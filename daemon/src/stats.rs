@@ -101,6 +101,8 @@ impl Reporter {
         let (tx_back, from_thread) = sync_channel::<Window>(2);
         tx_back.send(Window::new()).expect("fresh channel has room");
         let thread = std::thread::Builder::new().name("rtarm-stats".into()).spawn(move || {
+            // In case it was started from a real-time thread: formatting is not real-time work.
+            rtarm_ipc::rt::demote_current_thread();
             for mut w in rx {
                 line(&w);
                 w.clear();

@@ -94,6 +94,24 @@ pub enum WakeStrategy {
     SleepThenSpin,
 }
 
+/// What a timer-paced loop does when a tick ends after the next deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OverrunPolicy {
+    /// Keep the deadline grid t0 + kT for tick k: late ticks run back to back
+    /// until the loop is on time again. Every period gets its tick; wall-clock
+    /// time and controller time stay equal once caught up.
+    #[default]
+    CatchUp,
+    /// Move on to the next deadline on the grid that is still in the future; the
+    /// periods passed over are counted (`skipped_periods`) and get no tick. The
+    /// lockstep sequence still advances by one per tick (the plant integrates one
+    /// period per command), so the controller's time t = seq T falls behind the
+    /// wall clock by the skipped periods — as cyclictest does, a missed period is
+    /// not a sample.
+    Skip,
+}
+
 /// `[timing]`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
@@ -109,6 +127,9 @@ pub struct TimingConfig {
     /// How long to wait for the peer to appear at start, ms.
     #[serde(default = "default_startup_timeout_ms")]
     pub startup_timeout_ms: u64,
+    /// Overrun policy of timer pacing.
+    #[serde(default)]
+    pub overrun: OverrunPolicy,
 }
 
 fn default_spin_margin_us() -> u64 {
@@ -129,6 +150,7 @@ impl TimingConfig {
             spin_margin_us: default_spin_margin_us(),
             peer_timeout_ms: default_peer_timeout_ms(),
             startup_timeout_ms: default_startup_timeout_ms(),
+            overrun: OverrunPolicy::CatchUp,
         }
     }
 

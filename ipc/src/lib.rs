@@ -12,7 +12,9 @@ pub mod clock;
 pub mod config;
 pub mod logging;
 pub mod ports;
+pub mod rt;
 pub mod shutdown;
 
-pub use config::{period_ns, IpcConfig, IpcConfigError, Pacing, RunLimits, TimingConfig, WakeStrategy};
+pub use config::{period_ns, IpcConfig, IpcConfigError, OverrunPolicy, Pacing, RunLimits, TimingConfig, WakeStrategy};
+pub use rt::{RealtimeConfig, RtReport, SchedPolicy};
 pub use ports::{cleanup_domain, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};

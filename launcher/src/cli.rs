@@ -1,7 +1,7 @@
 //! The `rtarm` command line: `run` (the Section 7 scenarios, as two processes
 //! over iceoryx2 by default), `plot` and `export` (from a telemetry log).
 
-use crate::ipc_run::{default_wake, locate_binaries, run_ipc, IpcRunOptions};
+use crate::ipc_run::{default_realtime, default_wake, locate_binaries, run_ipc, IpcRunOptions};
 use crate::log_trace::{export_csv, plot_log, trace_from_log};
 use crate::runner::{self, RunFault, Trace};
 use crate::scenario::Scenario;
@@ -9,7 +9,7 @@ use crate::summary::{self, IpcSummary, Summary};
 use crate::{plot, telemetry_log};
 use anyhow::Context;
 use clap::{ArgAction, Parser, Subcommand, ValueEnum};
-use rtarm_ipc::{IpcConfig, Pacing, WakeStrategy};
+use rtarm_ipc::{IpcConfig, OverrunPolicy, Pacing, WakeStrategy};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -132,6 +132,20 @@ struct RunArgs {
     /// Run controller and plant in this process, without IPC (the reference runner).
     #[arg(long)]
     in_process: bool,
+    /// Run both processes as plain SCHED_OTHER processes. Default for timer and plant pacing:
+    /// SCHED_FIFO 80, memory locked, controller pinned to CPU 1 and plant to CPU 0 (each
+    /// falls back with a warning where the machine does not permit it).
+    #[arg(long)]
+    no_realtime: bool,
+    /// What the controller does when a tick ends after the next deadline (timer pacing).
+    #[arg(long, value_enum, default_value = "catch-up")]
+    overrun: OverrunArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OverrunArg {
+    CatchUp,
+    Skip,
 }
 
 /// How a batch of runs ended.
@@ -250,7 +264,15 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
             Some((daemon_bin, plant_bin)) => {
                 let pacing: Pacing = args.pacing.into();
                 let (dw, pw) = default_wake(pacing);
+                let (daemon_rt, plant_rt) =
+                    if args.no_realtime { Default::default() } else { default_realtime(pacing) };
                 let opts = IpcRunOptions {
+                    daemon_rt,
+                    plant_rt,
+                    overrun: match args.overrun {
+                        OverrunArg::CatchUp => OverrunPolicy::CatchUp,
+                        OverrunArg::Skip => OverrunPolicy::Skip,
+                    },
                     pacing,
                     daemon_wake: args.daemon_wake.map_or(dw, Into::into),
                     plant_wake: args.plant_wake.map_or(pw, Into::into),
@@ -299,6 +321,13 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
 fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trace, IpcSummary)> {
     let run = run_ipc(s, opts).with_context(|| format!("scenario {}: two-process run failed", s.name))?;
     let contents = telemetry_log::read_log(&run.log_path)?;
+    anyhow::ensure!(
+        contents.frames.len() == run.frames.len() && contents.truncation.is_none(),
+        "telemetry log {} holds {} messages but the recorder received {}",
+        run.log_path.display(),
+        contents.frames.len(),
+        run.frames.len()
+    );
     let (_, mut trace) = trace_from_log(&contents)?;
     // A frame with a fault code is the controller's record of its safe stop.
     let fault_frame = contents.frames.iter().find(|f| f.fault != rtarm_protocol::fault_code::NONE);

@@ -7,7 +7,9 @@ use crate::scenario::Scenario;
 use crate::telemetry_log::{LogMeta, LogWriter};
 use anyhow::{bail, Context};
 use rtarm_daemon::runtime::DaemonConfig;
-use rtarm_ipc::{shutdown, Inbox, IpcConfig, Pacing, PubSubSettings, RunLimits, TimingConfig, WakeStrategy};
+use rtarm_ipc::{
+    shutdown, Inbox, IpcConfig, OverrunPolicy, Pacing, PubSubSettings, RealtimeConfig, RunLimits, TimingConfig, WakeStrategy,
+};
 use rtarm_plant_sim::config::PlantSimConfig;
 use rtarm_protocol::{Instance, Telemetry};
 use std::path::{Path, PathBuf};
@@ -28,6 +30,28 @@ pub struct IpcRunOptions {
     pub work_dir: PathBuf,
     /// Print a progress line once a second.
     pub progress: bool,
+    /// Real-time setup of the controller and of the plant.
+    pub daemon_rt: RealtimeConfig,
+    pub plant_rt: RealtimeConfig,
+    /// Overrun policy of timer pacing.
+    pub overrun: OverrunPolicy,
+}
+
+/// The default real-time setup of a pacing mode, (controller, plant): for the
+/// real-time modes SCHED_FIFO 80, memory locked, controller on CPU 1 and plant
+/// on CPU 0 (when there are two); for `fast`, a plain process (a spinning
+/// SCHED_FIFO thread would be throttled by the kernel and starve the machine).
+pub fn default_realtime(pacing: Pacing) -> (RealtimeConfig, RealtimeConfig) {
+    match pacing {
+        Pacing::Fast => (RealtimeConfig::default(), RealtimeConfig::default()),
+        Pacing::Timer | Pacing::Plant => {
+            let two = std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2;
+            (
+                RealtimeConfig::fifo(80, Some(if two { 1 } else { 0 })),
+                RealtimeConfig::fifo(80, Some(0)),
+            )
+        }
+    }
 }
 
 /// The default wake-up strategies of a pacing mode, (controller, plant).
@@ -53,8 +77,10 @@ pub fn default_wake(pacing: Pacing) -> (WakeStrategy, WakeStrategy) {
 pub fn daemon_config(s: &Scenario, o: &IpcRunOptions) -> DaemonConfig {
     DaemonConfig {
         ipc: o.ipc.clone(),
-        timing: TimingConfig::new(o.pacing, o.daemon_wake),
+        timing: TimingConfig { overrun: o.overrun, ..TimingConfig::new(o.pacing, o.daemon_wake) },
         run: RunLimits { ticks: Some(s.ticks()) },
+        realtime: o.daemon_rt,
+        test_hooks: Default::default(),
         controller: s.controller,
     }
 }
@@ -66,6 +92,7 @@ pub fn plant_config(s: &Scenario, o: &IpcRunOptions) -> PlantSimConfig {
         ipc: o.ipc.clone(),
         timing: TimingConfig::new(o.pacing, o.plant_wake),
         run: RunLimits { ticks: Some(s.ticks()) },
+        realtime: o.plant_rt,
         initial: s.initial,
         plant: s.plant,
     }

@@ -117,6 +117,9 @@ pub fn csv_columns() -> Vec<String> {
         ("flags", None),
         ("fault", None),
         ("fault_detail", None),
+        ("skipped_periods", None),
+        ("rt_flags", None),
+        ("rt_priority", None),
     ];
     let mut c = Vec::with_capacity(64);
     for (name, n) in columns {
@@ -186,6 +189,9 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
         r.v(t.flags)?;
         r.v(t.fault)?;
         r.v(t.fault_detail)?;
+        r.v(t.skipped_periods)?;
+        r.v(t.rt_flags)?;
+        r.v(t.rt_priority)?;
         out.write_all(b"\n")?;
     }
     Ok(())

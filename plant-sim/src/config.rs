@@ -77,6 +77,9 @@ pub struct PlantSimConfig {
     pub timing: TimingConfig,
     #[serde(default)]
     pub run: RunLimits,
+    /// Real-time setup of the server thread (absent: plain SCHED_OTHER).
+    #[serde(default)]
+    pub realtime: rtarm_ipc::RealtimeConfig,
     pub initial: InitialState,
     pub plant: PlantConfig,
 }
@@ -101,6 +104,7 @@ impl PlantSimConfig {
             .validate(rtarm_ipc::period_ns(cfg.rate_hz))
             .map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
         cfg.run.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
+        cfg.realtime.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
         Ok(cfg)
     }
 

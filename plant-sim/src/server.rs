@@ -105,6 +105,7 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         VecN::from(cfg.initial.theta_dot_rad_s),
     )?;
 
+    rtarm_ipc::rt::apply(&cfg.realtime).log("rtarm-plant-sim");
     tracing::info!(instance = %instance, pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.rate_hz, "waiting for a controller");
     if !state_out.wait_for_subscribers(1, Duration::from_millis(t.startup_timeout_ms)) {
         if shutdown::requested() {

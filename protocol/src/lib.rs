@@ -29,4 +29,4 @@ pub const N_PARAMS: usize = 9;
 /// meaning, a service name or a service setting changes; `tests/layout.rs` fails
 /// when a layout changes without a bump. A receiver rejects a message whose
 /// version differs from its own.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;

@@ -184,4 +184,11 @@ pub struct Telemetry {
     /// Kind of control-law fault when `fault` is `CONTROL_LAW` (see
     /// `rtarm_daemon::ControlFault::code`), else 0.
     pub fault_detail: u32,
+    /// Periods passed over by the `skip` overrun policy since start (timer pacing).
+    pub skipped_periods: u64,
+    /// What the controller's real-time setup achieved: bits 1 SCHED_FIFO,
+    /// 2 memory locked, 4 pinned to a CPU, 8 stack pre-faulted.
+    pub rt_flags: u32,
+    /// SCHED_FIFO priority in effect (0: SCHED_OTHER).
+    pub rt_priority: u32,
 }

@@ -6,7 +6,7 @@ use rtarm_protocol::*;
 use std::mem::{align_of, offset_of, size_of};
 
 /// The version the table below describes.
-const PINNED_VERSION: u32 = 1;
+const PINNED_VERSION: u32 = 2;
 
 fn check(name: &str, size: usize, expected_size: usize, fields: &[(&str, usize, usize)]) {
     let mut wrong = Vec::new();
@@ -88,7 +88,7 @@ fn telemetry_layout_is_pinned() {
     check(
         "Telemetry",
         size_of::<Telemetry>(),
-        384,
+        400,
         &[
             ("header", offset_of!(Telemetry, header), 0),
             ("state_seq", offset_of!(Telemetry, state_seq), 24),
@@ -115,6 +115,9 @@ fn telemetry_layout_is_pinned() {
             ("flags", offset_of!(Telemetry, flags), 372),
             ("fault", offset_of!(Telemetry, fault), 376),
             ("fault_detail", offset_of!(Telemetry, fault_detail), 380),
+            ("skipped_periods", offset_of!(Telemetry, skipped_periods), 384),
+            ("rt_flags", offset_of!(Telemetry, rt_flags), 392),
+            ("rt_priority", offset_of!(Telemetry, rt_priority), 396),
         ],
     );
 }

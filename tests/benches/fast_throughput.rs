@@ -138,6 +138,9 @@ fn run() -> Result<()> {
             plant_bin: plant_bin.clone(),
             work_dir: d.work.path().to_path_buf(),
             progress: false,
+            daemon_rt: Default::default(),
+            plant_rt: Default::default(),
+            overrun: Default::default(),
         };
         let started = Instant::now();
         let run = run_ipc(&scenario, &opts).with_context(|| format!("repetition {}", i + 1))?;

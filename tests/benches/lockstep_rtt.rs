@@ -186,6 +186,9 @@ fn run_mode(scenario: &Scenario, plant_bin: &Path, mode: Mode) -> Result<ModeRes
         plant_bin: plant_bin.to_path_buf(),
         work_dir: d.work.path().to_path_buf(),
         progress: false,
+        daemon_rt: Default::default(),
+        plant_rt: Default::default(),
+        overrun: Default::default(),
     };
     let mut pcfg = plant_config(scenario, &opts);
     // States 1 ..= ticks - 1 answer an integrated command; state `ticks` is the

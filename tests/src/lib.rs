@@ -148,10 +148,14 @@ pub fn spawn(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize)
 /// Options of a two-process run of `pacing` in this domain, with the default
 /// wake-up strategies and the built binaries.
 pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_launcher::ipc_run::IpcRunOptions {
-    use rtarm_launcher::ipc_run::{default_wake, locate_binaries, IpcRunOptions};
+    use rtarm_launcher::ipc_run::{default_realtime, default_wake, locate_binaries, IpcRunOptions};
     let (daemon_bin, plant_bin) = locate_binaries().expect("binaries are built");
     let (daemon_wake, plant_wake) = default_wake(pacing);
+    let (daemon_rt, plant_rt) = default_realtime(pacing);
     IpcRunOptions {
+        daemon_rt,
+        plant_rt,
+        overrun: rtarm_ipc::OverrunPolicy::CatchUp,
         pacing,
         daemon_wake,
         plant_wake,
