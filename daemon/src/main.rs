@@ -23,7 +23,13 @@ struct Cli {
     verbose: u8,
 }
 
+/// Counts heap allocations per thread for the loop's allocation audit
+/// (telemetry `heap_allocations`).
+#[global_allocator]
+static ALLOCATOR: rtarm_ipc::alloc_count::CountingAllocator = rtarm_ipc::alloc_count::CountingAllocator;
+
 fn main() -> ExitCode {
+    rtarm_ipc::alloc_count::CountingAllocator::mark_installed();
     let cli = Cli::parse();
     rtarm_ipc::logging::init(cli.verbose);
     let mut cfg = match DaemonConfig::load(&cli.config) {

@@ -272,6 +272,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut last_arrival_ns: Option<u64> = None;
     let mut next_report = t0 + 1_000_000_000;
     let mut control_fault = None;
+    let mut allocs_at_wake: Option<u64> = None;
     let mut last_state = first;
 
     let end = loop {
@@ -285,6 +286,13 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             Pacing::Plant | Pacing::Fast => None,
         };
         let woke_ns = clock::now_ns();
+        // Allocation audit: what the control thread allocated since the last wake-up.
+        let allocs_now = rtarm_ipc::alloc_count::thread_allocations();
+        let prev_tick_allocs = match (allocs_now, allocs_at_wake) {
+            (Some(now), Some(then)) if tick > 0 => (now - then).min(u64::from(u32::MAX - 1)) as u32,
+            _ => u32::MAX,
+        };
+        allocs_at_wake = allocs_now;
         if shutdown::requested() {
             break DaemonEnd::Signal;
         }
@@ -362,6 +370,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         tel.rt_flags = rt.flags;
         tel.rt_priority = rt.priority;
         tel.skipped_periods = skipped;
+        tel.heap_allocations = prev_tick_allocs;
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
         }

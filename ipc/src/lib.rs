@@ -8,6 +8,7 @@
 //! strategies and the shutdown flag. It depends on neither the controller nor the
 //! plant, so both sides of the wire share it without depending on each other.
 
+pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod logging;

@@ -120,6 +120,7 @@ pub fn csv_columns() -> Vec<String> {
         ("skipped_periods", None),
         ("rt_flags", None),
         ("rt_priority", None),
+        ("heap_allocations", None),
     ];
     let mut c = Vec::with_capacity(64);
     for (name, n) in columns {
@@ -192,6 +193,7 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
         r.v(t.skipped_periods)?;
         r.v(t.rt_flags)?;
         r.v(t.rt_priority)?;
+        r.v(t.heap_allocations)?;
         out.write_all(b"\n")?;
     }
     Ok(())

@@ -191,4 +191,8 @@ pub struct Telemetry {
     pub rt_flags: u32,
     /// SCHED_FIFO priority in effect (0: SCHED_OTHER).
     pub rt_priority: u32,
+    /// Heap allocations the control thread made during the previous tick (from
+    /// one wake-up to the next, IPC included); `u32::MAX` when not measured.
+    pub heap_allocations: u32,
+    pub _reserved: u32,
 }

@@ -88,7 +88,7 @@ fn telemetry_layout_is_pinned() {
     check(
         "Telemetry",
         size_of::<Telemetry>(),
-        400,
+        408,
         &[
             ("header", offset_of!(Telemetry, header), 0),
             ("state_seq", offset_of!(Telemetry, state_seq), 24),
@@ -118,6 +118,8 @@ fn telemetry_layout_is_pinned() {
             ("skipped_periods", offset_of!(Telemetry, skipped_periods), 384),
             ("rt_flags", offset_of!(Telemetry, rt_flags), 392),
             ("rt_priority", offset_of!(Telemetry, rt_priority), 396),
+            ("heap_allocations", offset_of!(Telemetry, heap_allocations), 400),
+            ("_reserved", offset_of!(Telemetry, _reserved), 404),
         ],
     );
 }

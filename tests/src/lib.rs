@@ -130,10 +130,23 @@ impl Drop for Proc {
 
 /// Writes `config` as TOML into the domain's work directory and starts `bin --config FILE`.
 pub fn spawn(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize) -> Proc {
+    spawn_wrapped(d, &[], bin, name, config)
+}
+
+/// As [`spawn`], with `bin` started through `wrapper` (e.g. `setpriv ...`).
+pub fn spawn_wrapped(d: &Domain, wrapper: &[&str], bin: &Path, name: &str, config: &impl serde::Serialize) -> Proc {
     let cfg_path = d.work.path().join(format!("{name}.toml"));
     std::fs::write(&cfg_path, toml::to_string(config).expect("config serialises")).unwrap();
     let log = d.work.path().join(format!("{name}.log"));
-    let child = std::process::Command::new(bin)
+    let mut cmd = match wrapper.split_first() {
+        Some((first, rest)) => {
+            let mut c = std::process::Command::new(first);
+            c.args(rest).arg(bin);
+            c
+        }
+        None => std::process::Command::new(bin),
+    };
+    let child = cmd
         .arg("--config")
         .arg(&cfg_path)
         .env("RUST_LOG", "info")
@@ -178,4 +191,59 @@ pub fn assert_bit_identical(ipc: &[rtarm_protocol::Telemetry], inproc: &rtarm_la
         assert_eq!(w.state_seq, k as u64, "state sequence number of tick {k}");
         assert_eq!(w.header.seq, k as u64, "telemetry sequence number of tick {k}");
     }
+}
+
+/// A finished two-process run started with [`record_run`].
+pub struct Recorded {
+    pub frames: Vec<rtarm_protocol::Telemetry>,
+    pub daemon: std::process::ExitStatus,
+    pub plant: std::process::ExitStatus,
+    pub daemon_log: String,
+    pub plant_log: String,
+}
+
+/// Starts the plant and the daemon (through `daemon_wrapper`, if any) with the
+/// given configs, records telemetry until the FINAL message, waits for both,
+/// cleans the domain and checks it for residue.
+pub fn record_run(
+    d: &Domain,
+    daemon_cfg: &rtarm_daemon::runtime::DaemonConfig,
+    plant_cfg: &rtarm_plant_sim::config::PlantSimConfig,
+    daemon_wrapper: &[&str],
+) -> Recorded {
+    use rtarm_ipc::{Inbox, PubSubSettings, Received, WakeStrategy};
+    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let instance = rtarm_protocol::Instance::new(&d.instance).unwrap();
+    let node = rtarm_ipc::open_node(&d.ipc(), "test-recorder").unwrap();
+    let inbox = Inbox::<rtarm_protocol::Telemetry>::open(
+        &node,
+        &instance.telemetry_service(),
+        None,
+        PubSubSettings::TELEMETRY,
+        WakeStrategy::Event,
+        0,
+    )
+    .unwrap();
+    let mut plant = spawn(d, &plant_bin, "plant", plant_cfg);
+    let mut daemon = spawn_wrapped(d, daemon_wrapper, &daemon_bin, "daemon", daemon_cfg);
+    let mut frames = Vec::new();
+    let mut tel = Some(inbox);
+    while let Some(inbox) = &tel {
+        match inbox.recv_until(rtarm_ipc::clock::now_ns() + 10_000_000_000, None).unwrap() {
+            Received::Message(m) => {
+                frames.push(m);
+                if m.flags & rtarm_protocol::telemetry_flags::FINAL != 0 {
+                    tel = None;
+                }
+            }
+            other => panic!("no telemetry within 10 s ({other:?}); daemon log:\n{}", daemon.log_text()),
+        }
+    }
+    let ds = daemon.wait(std::time::Duration::from_secs(10));
+    let ps = plant.wait(std::time::Duration::from_secs(10));
+    let r = Recorded { frames, daemon: ds, plant: ps, daemon_log: daemon.log_text(), plant_log: plant.log_text() };
+    drop((daemon, plant, node));
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+    r
 }
