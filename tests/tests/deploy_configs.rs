@@ -15,6 +15,7 @@ fn example_daemon_config_is_the_paper_controller_in_timer_pacing() {
     assert_eq!(cfg.timing.pacing, Pacing::Timer);
     assert_eq!(cfg.run.ticks, None);
     assert_eq!(cfg.ipc.instance, "rtarm");
+    assert_eq!(cfg.realtime, rtarm_ipc::RealtimeConfig::fifo(80, Some(1)));
 }
 
 #[test]
@@ -25,4 +26,5 @@ fn example_plant_config_is_the_paper_plant_at_the_controllers_rate() {
     assert_eq!(cfg.initial, s.initial);
     assert_eq!(cfg.rate_hz, s.controller.rate_hz);
     assert_eq!(cfg.timing.pacing, Pacing::Timer);
+    assert_eq!(cfg.realtime, rtarm_ipc::RealtimeConfig::fifo(80, Some(0)));
 }
