@@ -391,3 +391,40 @@ mod fault_code_tests {
         assert_eq!(ControlFault::from_code(10), None);
     }
 }
+
+// Checkpoint support (crate::checkpoint): the estimator state that survives a restart.
+// Appended after the test module (the code above was left untouched); move it above
+// `fault_code_tests` and drop the allow when convenient.
+#[allow(clippy::items_after_test_module)]
+impl Controller {
+    /// psi_hat and Gamma^-1, copied out (no allocation; safe to call in the loop).
+    pub fn estimator_state(&self) -> crate::checkpoint::EstimatorState {
+        crate::checkpoint::EstimatorState::from_parts(&self.psi_hat, &self.gamma_inv)
+    }
+
+    /// Replaces psi_hat and Gamma^-1 with `s` after checking it
+    /// ([`crate::checkpoint::EstimatorState::validated`]: finite, Gamma^-1 symmetric
+    /// positive definite, psi_hat strictly inside the consistent set). On an error
+    /// nothing changes.
+    ///
+    /// Nothing else derives from the estimate between ticks: `step` recomputes
+    /// phi_hat = L psi_hat at every tick, and phi_hat_dot is the difference quotient
+    /// of that tick's projected estimate against psi_hat (controller-notes 6), so the
+    /// next tick is well-defined. The filter and trajectory states are untouched: a
+    /// controller that has not ticked yet still starts at its first tick.
+    pub fn restore_estimator(&mut self, s: &crate::checkpoint::EstimatorState) -> Result<(), crate::checkpoint::RestoreError> {
+        let (psi_hat, gamma_inv) = s.validated(&self.set)?;
+        self.psi_hat = psi_hat;
+        self.gamma_inv = gamma_inv;
+        Ok(())
+    }
+
+    /// Tells the law which torque was actually applied over the period that
+    /// follows the last `step` (after saturation, rate limiting or the joint
+    /// guard): the filtered torque tau_f of Eq. (32) must be that of the applied
+    /// torque, or the prediction error z (Eq. 33) would blame the model for the
+    /// limiter. Not calling it means the computed torque was applied.
+    pub fn set_applied_torque(&mut self, tau: VecN) {
+        self.tau_prev = tau;
+    }
+}

@@ -6,10 +6,12 @@
 // `!(a > b)` is used on purpose: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod checkpoint;
 pub mod config;
 pub mod controller;
 pub mod projection;
 pub mod runtime;
+pub mod safety;
 pub mod stats;
 pub mod trajectory;
 

@@ -35,6 +35,13 @@ pub struct DaemonConfig {
     /// Real-time setup of the control thread (absent: plain SCHED_OTHER).
     #[serde(default)]
     pub realtime: RealtimeConfig,
+    /// Command shaping between the law and the wire: torque saturation, rate
+    /// limit, joint-limit hard guard (absent: no limits).
+    #[serde(default)]
+    pub safety: crate::safety::SafetyConfig,
+    /// Checkpointing of phi_hat and Gamma (absent: no checkpoint).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<crate::checkpoint::CheckpointConfig>,
     /// Fault injection for tests of the timing machinery. Never set in production.
     #[serde(default, skip_serializing_if = "TestHooks::is_off")]
     pub test_hooks: TestHooks,
@@ -70,6 +77,10 @@ pub enum DaemonConfigError {
     Controller { path: String, source: crate::ConfigError },
     #[error("daemon config {path}: {source}")]
     Ipc { path: String, source: rtarm_ipc::IpcConfigError },
+    #[error("daemon config {path}: {source}")]
+    Safety { path: String, source: crate::safety::SafetyConfigError },
+    #[error("daemon config {path}: {source}")]
+    Checkpoint { path: String, source: crate::checkpoint::CheckpointConfigError },
 }
 
 impl DaemonConfig {
@@ -85,6 +96,8 @@ impl DaemonConfig {
         cfg.validate().map_err(|e| match e {
             ValidateError::Controller(source) => DaemonConfigError::Controller { path: path(), source },
             ValidateError::Ipc(source) => DaemonConfigError::Ipc { path: path(), source },
+            ValidateError::Safety(source) => DaemonConfigError::Safety { path: path(), source },
+            ValidateError::Checkpoint(source) => DaemonConfigError::Checkpoint { path: path(), source },
         })?;
         Ok(cfg)
     }
@@ -95,6 +108,10 @@ impl DaemonConfig {
         self.timing.validate(rtarm_ipc::period_ns(self.controller.rate_hz)).map_err(ValidateError::Ipc)?;
         self.run.validate().map_err(ValidateError::Ipc)?;
         self.realtime.validate().map_err(ValidateError::Ipc)?;
+        self.safety.validate().map_err(ValidateError::Safety)?;
+        if let Some(c) = &self.checkpoint {
+            c.validate().map_err(ValidateError::Checkpoint)?;
+        }
         if self.test_hooks.late_by_us > 10_000_000 {
             return Err(ValidateError::Ipc(rtarm_ipc::IpcConfigError::OutOfRange {
                 field: "test-hooks.late-by-us",
@@ -109,6 +126,8 @@ impl DaemonConfig {
 enum ValidateError {
     Controller(crate::ConfigError),
     Ipc(rtarm_ipc::IpcConfigError),
+    Safety(crate::safety::SafetyConfigError),
+    Checkpoint(crate::checkpoint::CheckpointConfigError),
 }
 
 /// How the loop ended.
@@ -149,6 +168,19 @@ pub enum DaemonError {
     NoPlant { service: String, timeout_ms: u64 },
     #[error("cannot start the statistics thread: {0}")]
     Stats(std::io::Error),
+}
+
+/// Physical plausibility of a state message: every value finite and within
+/// bounds no arm of this kind reaches (|theta| <= 100 rad, |theta_dot| <= 1000
+/// rad/s, |x| <= 100 m, |x_dot| <= 1000 m/s, |t| <= 1e9 s).
+pub fn state_is_plausible(m: &JointState) -> bool {
+    let within = |v: &[f64], bound: f64| v.iter().all(|x| x.is_finite() && x.abs() <= bound);
+    within(&m.theta, 100.0)
+        && within(&m.theta_dot, 1000.0)
+        && within(&m.x, 100.0)
+        && within(&m.x_dot, 1000.0)
+        && m.t_s.is_finite()
+        && m.t_s.abs() <= 1e9
 }
 
 /// Copies a state message into the control law's input (the one conversion point).
@@ -224,6 +256,25 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         if t.pacing == Pacing::Fast { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
     let tel_out = Outbox::<Telemetry>::open(&node, &instance.telemetry_service(), None, PubSubSettings::TELEMETRY, telemetry_backpressure)?;
     let mut controller = Controller::new(cfg.controller)?;
+    let mut shaper = crate::safety::CommandShaper::new(&cfg.safety, period_s)
+        .map_err(|e| DaemonError::Ipc(rtarm_ipc::IpcError::Setup { what: "use the safety config".into(), detail: e.to_string() }))?;
+    let saver = match &cfg.checkpoint {
+        Some(c) => {
+            match crate::checkpoint::restore_or_initial(&mut controller, &c.path) {
+                crate::checkpoint::RestoreOutcome::Restored { ticks, created_unix_s } => {
+                    tracing::info!(path = %c.path.display(), ticks, created_unix_s, "estimate restored from the checkpoint")
+                }
+                crate::checkpoint::RestoreOutcome::NoCheckpoint => {
+                    tracing::info!(path = %c.path.display(), "no checkpoint yet: configured initial estimate")
+                }
+                crate::checkpoint::RestoreOutcome::Refused(e) => {
+                    tracing::error!("checkpoint refused, using the configured initial estimate: {e}")
+                }
+            }
+            Some(CheckpointSaver::start(c.path.clone()).map_err(DaemonError::Stats)?)
+        }
+        None => None,
+    };
     // The reporter thread first: it must not inherit the loop's real-time policy.
     let mut reporter = Reporter::start().map_err(DaemonError::Stats)?;
     let mut window = Window::new();
@@ -259,10 +310,18 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     tracing::info!(first_seq = first.header.seq, "plant found; running");
     let telemetry_subscribers = tel_out.subscribers();
 
-    let t0 = clock::now_ns();
+    let mut t0 = clock::now_ns();
     let mut pending = Some(first);
+    // The plant session and the next state sequence number we are locked to;
+    // None until the first state (and after a hold, until the re-sync).
+    let mut sync: Option<(u32, u64)> = None;
     let mut expected_seq = first.header.seq;
+    let mut holding = false;
+    let mut resync_pending = false;
+    let mut faults: u32 = 0;
+    let mut resyncs: u32 = 0;
     let mut tick: u64 = 0;
+    let mut tel_seq: u64 = 0;
     // Index of the next deadline on the grid t0 + slot T (timer pacing).
     let mut slot: u64 = 0;
     let mut skipped: u64 = 0;
@@ -274,16 +333,56 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut control_fault = None;
     let mut allocs_at_wake: Option<u64> = None;
     let mut last_state = first;
+    let mut last_tau = [0.0; rtarm_protocol::N_JOINTS];
+    let mut guard_reported = false;
+    let mut next_checkpoint = cfg.checkpoint.as_ref().map(|c| t0 + (c.interval_s * 1e9) as u64);
+
+    // A detected fault that the loop survives: counted, recorded in telemetry
+    // (a SAFE_COMMAND message, not a tick), answered with the safe command.
+    macro_rules! record_fault {
+        ($code:expr, $state:expr, $hold:expr) => {{
+            let st: &JointState = $state;
+            faults = faults.saturating_add(1);
+            if $hold {
+                holding = true;
+            }
+            cmd_out.send(&safe_command(tick, st.header.seq, 0))?;
+            let mut tel = Telemetry {
+                header: Header::new(id, tel_seq, clock::now_ns()),
+                state_seq: st.header.seq,
+                t_s: st.header.seq as f64 * period_s,
+                state_t_s: st.t_s,
+                theta: st.theta,
+                theta_dot: st.theta_dot,
+                x: st.x,
+                x_dot: st.x_dot,
+                fault: $code,
+                flags: telemetry_flags::SAFE_COMMAND | if holding { telemetry_flags::HOLDING } else { 0 },
+                deadline_misses: misses,
+                skipped_periods: skipped,
+                rt_flags: rt.flags,
+                rt_priority: rt.priority,
+                heap_allocations: u32::MAX,
+                state_status: st.status,
+                fault_count: faults,
+                resyncs,
+                ..Telemetry::default()
+            };
+            tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
+            tel_seq += 1;
+            let _ = tel_out.send(&tel);
+        }};
+    }
 
     let end = loop {
-        // 1. Trigger.
+        // 1. Trigger. While holding there is no clock: the loop waits for the plant.
         let scheduled = match t.pacing {
-            Pacing::Timer => {
+            Pacing::Timer if !holding => {
                 let d = t0 + slot * period_ns;
                 clock::wait_until_ns(d, t.wake, margin_ns);
                 Some(d)
             }
-            Pacing::Plant | Pacing::Fast => None,
+            _ => None,
         };
         let woke_ns = clock::now_ns();
         // Allocation audit: what the control thread allocated since the last wake-up.
@@ -308,26 +407,93 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 match state_in.recv_until(woke_ns + t.peer_timeout_ms * 1_000_000, expected)? {
                     Received::Message(m) => m,
                     Received::Shutdown => break DaemonEnd::Signal,
-                    Received::Timeout => break DaemonEnd::Fault { fault: fault_code::PEER_TIMEOUT, detail: 0, state_seq: expected_seq },
+                    Received::Timeout => {
+                        // Stale: no new state within the peer timeout. Hold the safe
+                        // state and keep waiting for the plant (or a new one).
+                        if !holding {
+                            let st = last_state;
+                            record_fault!(fault_code::PEER_TIMEOUT, &st, true);
+                            tracing::warn!(expected_seq, timeout_ms = t.peer_timeout_ms, "no state from the plant: holding the safe state");
+                        } else {
+                            cmd_out.send(&safe_command(tick, expected_seq, 0))?;
+                        }
+                        continue;
+                    }
                 }
             }
         };
         let arrival_ns = clock::now_ns();
         last_arrival_ns = Some(arrival_ns);
-        last_state = state;
-        let h = &state.header;
+        let h = state.header;
         if h.protocol_version != PROTOCOL_VERSION || h.instance_id != id {
-            break DaemonEnd::Fault { fault: fault_code::BAD_HEADER, detail: 0, state_seq: h.seq };
+            record_fault!(fault_code::BAD_HEADER, &state, true);
+            continue;
+        }
+        if !state_is_plausible(&state) {
+            record_fault!(fault_code::BAD_VALUE, &state, true);
+            continue;
         }
         if state.status & state_status::SHUTDOWN != 0 {
+            last_state = state;
             break DaemonEnd::PlantShutdown;
         }
-        if state.status & (state_status::PLANT_FAULT | state_status::COMM_LOST) != 0 {
+        if state.status & state_status::PLANT_FAULT != 0 {
+            last_state = state;
             break DaemonEnd::Fault { fault: fault_code::PLANT_FAULT, detail: 0, state_seq: h.seq };
         }
-        if h.seq != expected_seq {
-            break DaemonEnd::Fault { fault: fault_code::BAD_SEQUENCE, detail: 0, state_seq: h.seq };
+        if state.status & state_status::COMM_LOST != 0 {
+            // The plant latched "communication lost": only our explicit reset clears it.
+            if !holding {
+                record_fault!(fault_code::COMM_LOST, &state, true);
+            }
+            cmd_out.send(&TorqueCommand {
+                header: Header::new(id, tick, clock::now_ns()),
+                state_seq: h.seq,
+                mode: command_mode::RESET,
+                flags: 0,
+                tau: [0.0; rtarm_protocol::N_JOINTS],
+            })?;
+            continue;
         }
+        match sync {
+            Some((session, next)) if session == state.session && h.seq < next => {
+                // Repeated or reordered (older) state of the same session: never
+                // controlled from; answered with the safe command, which the plant
+                // discards as stale. Control goes on with the genuine sequence.
+                record_fault!(fault_code::BAD_SEQUENCE, &state, false);
+                continue;
+            }
+            Some((session, next)) if session == state.session && h.seq == next && !holding => {}
+            None => {}
+            Some(_) => resync_pending = true,
+        }
+        if holding {
+            resync_pending = true;
+        }
+        if resync_pending {
+            // Re-sync after a hold, a plant restart (new session) or a gap: a fresh
+            // control law (filters and trajectory anchored at this state), the
+            // learned estimate carried over.
+            let mut fresh = match Controller::new(cfg.controller) {
+                Ok(c) => c,
+                Err(_) => break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, detail: 0, state_seq: h.seq },
+            };
+            if let Err(e) = fresh.restore_estimator(&controller.estimator_state()) {
+                tracing::warn!(error = %e, "re-sync: the learned estimate could not be carried over; using the configured initial values");
+            }
+            controller = fresh;
+            resyncs = resyncs.saturating_add(1);
+            holding = false;
+            if t.pacing == Pacing::Timer {
+                // A new deadline grid from now.
+                t0 = clock::now_ns();
+                slot = 0;
+            }
+            tracing::info!(session = state.session, seq = h.seq, resyncs, "re-synchronised with the plant");
+        }
+        sync = Some((state.session, h.seq + 1));
+        expected_seq = h.seq + 1;
+        last_state = state;
 
         // 3. Control law; time from the sequence number, as in the in-process runner.
         let t_s = h.seq as f64 * period_s;
@@ -339,7 +505,20 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             }
         };
 
-        // 4. Torque.
+        // 4. Torque, shaped: joint guard, saturation, rate limit (crate::safety).
+        if resync_pending {
+            // A (re)started loop ramps up from the safe torque.
+            shaper.reset(VecN::zeros());
+        }
+        let shaped = shaper.shape(&out.tau, &VecN::from(state.theta), &VecN::from(state.theta_dot));
+        if shaped.flags != 0 {
+            controller.set_applied_torque(shaped.tau);
+        }
+        if let (Some(trip), false) = (shaped.guard, guard_reported) {
+            guard_reported = true;
+            faults = faults.saturating_add(1);
+            tracing::error!(joint = trip.joint, theta = trip.theta, bound = trip.bound, "joint-limit guard tripped: torque ramps to zero");
+        }
         let mut cmd = TorqueCommand {
             header: Header::new(id, tick, 0),
             state_seq: h.seq,
@@ -347,21 +526,27 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             flags: 0,
             tau: [0.0; rtarm_protocol::N_JOINTS],
         };
-        cmd.tau.copy_from_slice(out.tau.as_slice());
+        cmd.tau.copy_from_slice(shaped.tau.as_slice());
         if cfg.test_hooks.late_tick == Some(tick) {
             clock::spin_until_ns(clock::now_ns() + cfg.test_hooks.late_by_us * 1000);
         }
         let cmd_ns = clock::now_ns();
         cmd.header.stamp_ns = cmd_ns;
         cmd_out.send(&cmd)?;
+        last_tau = cmd.tau;
 
         // 5. Telemetry.
         let compute_ns = cmd_ns.saturating_sub(arrival_ns);
         let missed = scheduled.is_some_and(|d| cmd_ns > d + period_ns);
         misses += u64::from(missed);
-        let round_trip = last_cmd_ns.map(|c| h.stamp_ns.saturating_sub(c));
+        let round_trip = if resync_pending { None } else { last_cmd_ns.map(|c| h.stamp_ns.saturating_sub(c)) };
         let wake = scheduled.map(|d| woke_ns as i64 - d as i64);
-        let mut tel = telemetry_message(id, tick, &state, &out);
+        let mut tel = telemetry_message(id, tel_seq, &state, &out);
+        tel.tau = cmd.tau;
+        tel.shaping_flags = shaped.flags;
+        if shaped.guard.is_some() {
+            tel.fault = fault_code::JOINT_GUARD;
+        }
         tel.header.stamp_ns = clock::now_ns();
         tel.wake_latency_ns = wake.unwrap_or(0);
         tel.compute_ns = compute_ns;
@@ -371,20 +556,27 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         tel.rt_priority = rt.priority;
         tel.skipped_periods = skipped;
         tel.heap_allocations = prev_tick_allocs;
+        tel.state_status = state.status;
+        tel.fault_count = faults;
+        tel.resyncs = resyncs;
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
         }
+        if resync_pending {
+            tel.flags |= telemetry_flags::RESYNC;
+        }
+        resync_pending = false;
         let last_tick = cfg.run.ticks.is_some_and(|n| tick + 1 >= n);
         if last_tick {
             tel.flags |= telemetry_flags::FINAL;
         }
+        tel_seq += 1;
         if tel_out.send(&tel)? < telemetry_subscribers {
             undelivered += 1;
         }
         window.record(wake.map(|w| w.max(0) as u64), compute_ns, round_trip, missed);
         last_cmd_ns = Some(cmd_ns);
         tick += 1;
-        expected_seq = h.seq + 1;
         slot += 1;
         if t.pacing == Pacing::Timer && t.overrun == OverrunPolicy::Skip {
             // Next deadline: the first grid point still in the future.
@@ -399,12 +591,21 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         if cfg.run.ticks.is_some_and(|n| tick >= n) {
             break DaemonEnd::Completed;
         }
+        // Checkpoint at its interval, after the tick's command is out: the
+        // estimate is copied (no allocation) and handed to the saver thread.
+        if let (Some(at), Some(sv), Some(c)) = (next_checkpoint, &saver, &cfg.checkpoint) {
+            if cmd_ns >= at {
+                sv.submit(crate::checkpoint::Checkpoint::capture(&controller, tick, 0));
+                next_checkpoint = Some(cmd_ns + (c.interval_s * 1e9) as u64);
+            }
+        }
         // Once a second, after the tick's command is out.
         if cmd_ns >= next_report {
             reporter.submit(&mut window);
             next_report = cmd_ns.max(next_report) + 1_000_000_000;
         }
     };
+    let _ = last_tau;
 
     // The last command is always the safe one, flagged as the controller's last.
     let final_state_seq = match end {
@@ -421,7 +622,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         };
         let s = &last_state;
         let mut tel = Telemetry {
-            header: Header::new(id, tick, clock::now_ns()),
+            header: Header::new(id, tel_seq, clock::now_ns()),
             state_seq,
             t_s: state_seq as f64 * period_s,
             state_t_s: s.t_s,
@@ -436,6 +637,10 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             skipped_periods: skipped,
             rt_flags: rt.flags,
             rt_priority: rt.priority,
+            heap_allocations: u32::MAX,
+            state_status: s.status,
+            fault_count: faults,
+            resyncs,
             ..Telemetry::default()
         };
         tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
@@ -447,6 +652,12 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
     }
     reporter.finish(window);
+    if let Some(sv) = saver {
+        // The last estimate, saved on shutdown whatever the reason (a fault
+        // leaves the estimate as it was before the faulty tick).
+        let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        sv.finish(crate::checkpoint::Checkpoint::capture(&controller, tick, unix));
+    }
     // Before exiting, the plant must have read the last command (iceoryx2 drops
     // the unread samples of a publisher that is gone): wait for the plant's last
     // state or for the plant to leave, unless that last state has been seen.
@@ -474,5 +685,44 @@ fn wait_for_recorders(tel: &Outbox<Telemetry>, limit: Duration) {
             return;
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Saves checkpoints off the control thread: the loop hands over a copy of the
+/// estimate (a `Copy` struct) through a bounded channel and never waits.
+struct CheckpointSaver {
+    tx: std::sync::mpsc::SyncSender<crate::checkpoint::Checkpoint>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl CheckpointSaver {
+    fn start(path: std::path::PathBuf) -> std::io::Result<Self> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<crate::checkpoint::Checkpoint>(1);
+        let thread = std::thread::Builder::new().name("rtarm-checkpoint".into()).spawn(move || {
+            rtarm_ipc::rt::demote_current_thread();
+            for mut cp in rx {
+                if cp.created_unix_s == 0 {
+                    cp.created_unix_s =
+                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+                }
+                match crate::checkpoint::save_atomic(&path, &cp) {
+                    Ok(()) => tracing::debug!(path = %path.display(), ticks = cp.ticks, "checkpoint saved"),
+                    Err(e) => tracing::error!("checkpoint not saved: {e}"),
+                }
+            }
+        })?;
+        Ok(Self { tx, thread })
+    }
+
+    /// Never blocks: if the previous save is still in progress, this one is dropped.
+    fn submit(&self, cp: crate::checkpoint::Checkpoint) {
+        let _ = self.tx.try_send(cp);
+    }
+
+    /// Saves `cp` and waits for the thread.
+    fn finish(self, cp: crate::checkpoint::Checkpoint) {
+        let _ = self.tx.send(cp);
+        drop(self.tx);
+        let _ = self.thread.join();
     }
 }

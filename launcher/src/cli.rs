@@ -64,6 +64,8 @@ enum Command {
         #[arg(short, long, value_name = "FILE")]
         output: Option<PathBuf>,
     },
+    /// Benchmarks: `bench jitter` compares the controller's wake-up latency with cyclictest's.
+    Bench(BenchArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -170,6 +172,7 @@ pub fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Plot { log, out } => plot_cmd(log, out.as_deref()),
         Command::Export { csv: _, log, output } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
+        Command::Bench(args) => bench(args),
     };
     match result {
         Ok(Outcome::Completed) => ExitCode::SUCCESS,
@@ -404,4 +407,87 @@ fn default_scenarios() -> Vec<PathBuf> {
             }
         })
         .collect()
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchArgs {
+    #[command(subcommand)]
+    bench: BenchCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// Wake-up latency of the controller's timer-paced loop (rtarm-daemon + rtarm-plant-sim,
+    /// SCHED_FIFO 80 on CPU 1, overrun policy skip) against cyclictest on the same CPU, at the
+    /// same priority and rate, idle and with a SCHED_OTHER busy load on CPU 0; runs alternate
+    /// A B A B. Writes DIR/jitter.json and DIR/jitter_<rate>hz_<load>.png. Needs cyclictest
+    /// (Debian package rt-tests) and root (or CAP_SYS_NICE + CAP_IPC_LOCK). Exit 0 when it
+    /// completed, whether or not the goals were met; 1 on error.
+    Jitter(JitterArgs),
+    /// Busy-spin at SCHED_OTHER on one CPU until killed (the load generator of `bench jitter`).
+    #[command(hide = true)]
+    Load {
+        #[arg(long)]
+        cpu: u32,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum LoadArg {
+    Idle,
+    Loaded,
+    Both,
+}
+
+#[derive(clap::Args, Debug)]
+struct JitterArgs {
+    /// Smoke run: the same cases and pairs with 1 s runs (well under a minute); explicit options override.
+    #[arg(long)]
+    quick: bool,
+    /// Control rates, Hz, comma-separated; each period must be a whole number of µs [default: 1000,4000].
+    #[arg(long, value_delimiter = ',', value_name = "HZ,...")]
+    rates: Option<Vec<u32>>,
+    /// Which loads to run.
+    #[arg(long, value_enum, default_value = "both")]
+    load: LoadArg,
+    /// A B pairs (controller run, cyclictest run) per case [default: 3].
+    #[arg(long)]
+    pairs: Option<u32>,
+    /// Length of each run, s (1-45) [default: 10, --quick: 1].
+    #[arg(long)]
+    seconds: Option<u32>,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "out/bench-jitter")]
+    out: PathBuf,
+    /// cyclictest executable [default: cyclictest in PATH, /usr/bin or /usr/sbin].
+    #[arg(long, value_name = "PATH")]
+    cyclictest: Option<PathBuf>,
+    /// Scenario of the controller runs [default: deploy/scenarios/paper-ks2.toml].
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+}
+
+fn bench(args: &BenchArgs) -> anyhow::Result<Outcome> {
+    use crate::jitter;
+    match &args.bench {
+        BenchCommand::Load { cpu } => jitter::spin_load(*cpu).map(|()| Outcome::Completed),
+        BenchCommand::Jitter(a) => {
+            let (rates, pairs, seconds) = if a.quick { jitter::QUICK_DEFAULTS } else { jitter::DEFAULTS };
+            let opts = jitter::JitterOptions {
+                rates_hz: a.rates.clone().unwrap_or_else(|| rates.to_vec()),
+                loads: match a.load {
+                    LoadArg::Idle => vec![jitter::Load::Idle],
+                    LoadArg::Loaded => vec![jitter::Load::Loaded],
+                    LoadArg::Both => vec![jitter::Load::Idle, jitter::Load::Loaded],
+                },
+                pairs: a.pairs.unwrap_or(pairs),
+                seconds: a.seconds.unwrap_or(seconds),
+                out: a.out.clone(),
+                cyclictest: a.cyclictest.clone(),
+                scenario: a.scenario.clone().unwrap_or_else(jitter::default_scenario),
+                quick: a.quick,
+            };
+            jitter::run(&opts).map(|_| Outcome::Completed)
+        }
+    }
 }

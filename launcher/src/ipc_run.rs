@@ -80,6 +80,8 @@ pub fn daemon_config(s: &Scenario, o: &IpcRunOptions) -> DaemonConfig {
         timing: TimingConfig { overrun: o.overrun, ..TimingConfig::new(o.pacing, o.daemon_wake) },
         run: RunLimits { ticks: Some(s.ticks()) },
         realtime: o.daemon_rt,
+        safety: Default::default(),
+        checkpoint: None,
         test_hooks: Default::default(),
         controller: s.controller,
     }
@@ -93,9 +95,20 @@ pub fn plant_config(s: &Scenario, o: &IpcRunOptions) -> PlantSimConfig {
         timing: TimingConfig::new(o.pacing, o.plant_wake),
         run: RunLimits { ticks: Some(s.ticks()) },
         realtime: o.plant_rt,
+        watchdog: simulation_watchdog(),
         initial: s.initial,
         plant: s.plant,
     }
+}
+
+/// The watchdog of simulated runs: 500 ms, not the hardware-like 20 ms default.
+/// A simulated arm does not move while it waits for a command, so a late
+/// command is no hazard, and this VM's scheduling tail reaches tens of
+/// milliseconds: a 20 ms watchdog would apply the safe torque now and then and
+/// make the run differ from the in-process reference. A lost controller is
+/// still detected (in 500 ms).
+pub fn simulation_watchdog() -> rtarm_plant_sim::config::WatchdogConfig {
+    rtarm_plant_sim::config::WatchdogConfig { deadline_ms: 500.0, ..Default::default() }
 }
 
 /// `rtarm-daemon` and `rtarm-plant-sim` next to the running executable (the

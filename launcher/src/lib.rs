@@ -3,6 +3,7 @@
 
 pub mod cli;
 pub mod ipc_run;
+pub mod jitter;
 pub mod log_trace;
 pub mod plot;
 pub mod runner;

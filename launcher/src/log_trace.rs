@@ -121,6 +121,10 @@ pub fn csv_columns() -> Vec<String> {
         ("rt_flags", None),
         ("rt_priority", None),
         ("heap_allocations", None),
+        ("state_status", None),
+        ("fault_count", None),
+        ("resyncs", None),
+        ("shaping_flags", None),
     ];
     let mut c = Vec::with_capacity(64);
     for (name, n) in columns {
@@ -194,6 +198,10 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
         r.v(t.rt_flags)?;
         r.v(t.rt_priority)?;
         r.v(t.heap_allocations)?;
+        r.v(t.state_status)?;
+        r.v(t.fault_count)?;
+        r.v(t.resyncs)?;
+        r.v(t.shaping_flags)?;
         out.write_all(b"\n")?;
     }
     Ok(())

@@ -141,6 +141,10 @@ fn telemetry(k: u64) -> Telemetry {
         rt_flags: g.int() as u32,
         rt_priority: g.int() as u32,
         heap_allocations: g.int() as u32,
+        state_status: g.int() as u32,
+        fault_count: g.int() as u32,
+        resyncs: g.int() as u32,
+        shaping_flags: g.int() as u32,
         _reserved: g.int() as u32,
     }
 }
@@ -176,6 +180,10 @@ fn bits(t: &Telemetry) -> Vec<u64> {
         t.rt_flags as u64,
         t.rt_priority as u64,
         t.heap_allocations as u64,
+        t.state_status as u64,
+        t.fault_count as u64,
+        t.resyncs as u64,
+        t.shaping_flags as u64,
         t._reserved as u64,
     ]);
     v
@@ -568,11 +576,11 @@ fn csv_has_the_documented_columns_and_round_trips_every_value() {
         "seq,state_seq,t_s,state_t_s,theta1,theta2,theta3,theta_dot1,theta_dot2,theta_dot3,x1,x2,x_dot1,x_dot2,\
          tau1,tau2,tau3,x_d1,x_d2,e1,e2,e_norm,beta,y_a,z1,z2,z3,z_norm,y1,y2,y_norm,p1,p2,p3,p_norm,\
          phi_hat1,phi_hat2,phi_hat3,phi_hat4,phi_hat5,phi_hat6,phi_hat7,phi_hat8,phi_hat9,\
-         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault,fault_detail,skipped_periods,rt_flags,rt_priority,heap_allocations"
+         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault,fault_detail,skipped_periods,rt_flags,rt_priority,heap_allocations,state_status,fault_count,resyncs,shaping_flags"
     );
     let names = csv_columns();
     assert_eq!(names.join(","), lines[0]);
-    assert_eq!(names.len(), 56);
+    assert_eq!(names.len(), 60);
     for (t, line) in want.iter().zip(&lines[1..]) {
         let row: Vec<&str> = line.split(',').collect();
         assert_eq!(row.len(), names.len(), "row {line}");

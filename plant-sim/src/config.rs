@@ -50,6 +50,80 @@ impl PlantConfig {
     }
 }
 
+/// What the plant applies when the controller's command is missing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SafeTorque {
+    /// tau = 0: the arm coasts and its viscous friction brakes it.
+    Zero,
+    /// tau = -K_d theta_dot: active viscous braking.
+    Braking,
+}
+
+/// `[watchdog]`: the plant's side of the contract (docs/protocol.md): when no
+/// command for the current state arrives within `deadline-ms` of its
+/// publication, the plant applies the safe torque for the period and publishes
+/// the next state with the SAFE_TORQUE bit; after `latch-after-misses` misses in
+/// a row it latches COMM_LOST, which only a RESET command clears.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct WatchdogConfig {
+    #[serde(default = "default_deadline_ms")]
+    pub deadline_ms: f64,
+    #[serde(default = "default_latch")]
+    pub latch_after_misses: u32,
+    #[serde(default = "default_safe_torque")]
+    pub safe_torque: SafeTorque,
+    /// K_d of `braking`, N m s/rad per joint.
+    #[serde(default = "default_kd")]
+    pub braking_kd_nms: [f64; N],
+}
+
+fn default_deadline_ms() -> f64 {
+    20.0
+}
+fn default_latch() -> u32 {
+    20
+}
+fn default_safe_torque() -> SafeTorque {
+    SafeTorque::Braking
+}
+fn default_kd() -> [f64; N] {
+    [5.0; N]
+}
+
+impl Default for WatchdogConfig {
+    /// 20 ms deadline, latched after 20 misses in a row (in the spirit of
+    /// libfranka's 20 ms), viscous braking with K_d = 5 N m s/rad.
+    fn default() -> Self {
+        Self {
+            deadline_ms: default_deadline_ms(),
+            latch_after_misses: default_latch(),
+            safe_torque: default_safe_torque(),
+            braking_kd_nms: default_kd(),
+        }
+    }
+}
+
+impl WatchdogConfig {
+    pub fn validate(&self) -> Result<(), PlantError> {
+        let out = |field, value: f64, bound| PlantError::OutOfRange { field, value, bound };
+        if !(self.deadline_ms.is_finite() && self.deadline_ms > 0.0 && self.deadline_ms <= 60_000.0) {
+            return Err(out("watchdog.deadline-ms", self.deadline_ms, "must lie in (0, 60000] ms"));
+        }
+        if !(1..=1_000_000).contains(&self.latch_after_misses) {
+            return Err(out("watchdog.latch-after-misses", self.latch_after_misses as f64, "must lie in [1, 1000000]"));
+        }
+        const KD: [&str; N] = ["watchdog.braking-kd-nms[0]", "watchdog.braking-kd-nms[1]", "watchdog.braking-kd-nms[2]"];
+        for (i, kd) in self.braking_kd_nms.iter().enumerate() {
+            if !(kd.is_finite() && (0.0..=1e4).contains(kd)) {
+                return Err(out(KD[i], *kd, "must lie in [0, 1e4] N m s/rad"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Errors of the `rtarm-plant-sim` config file.
 #[derive(Debug, thiserror::Error)]
 pub enum PlantSimConfigError {
@@ -61,6 +135,8 @@ pub enum PlantSimConfigError {
     Rate { path: String, value: f64 },
     #[error("plant config {path}: plant.{source}")]
     Plant { path: String, source: PlantError },
+    #[error("plant config {path}: {source}")]
+    Watchdog { path: String, source: PlantError },
     #[error("plant config {path}: {source}")]
     Ipc { path: String, source: rtarm_ipc::IpcConfigError },
 }
@@ -80,6 +156,9 @@ pub struct PlantSimConfig {
     /// Real-time setup of the server thread (absent: plain SCHED_OTHER).
     #[serde(default)]
     pub realtime: rtarm_ipc::RealtimeConfig,
+    /// The watchdog (absent: the defaults of [`WatchdogConfig`]).
+    #[serde(default)]
+    pub watchdog: WatchdogConfig,
     pub initial: InitialState,
     pub plant: PlantConfig,
 }
@@ -99,6 +178,7 @@ impl PlantSimConfig {
         }
         cfg.plant.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
         cfg.initial.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
+        cfg.watchdog.validate().map_err(|source| PlantSimConfigError::Watchdog { path: path(), source })?;
         cfg.ipc.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
         cfg.timing
             .validate(rtarm_ipc::period_ns(cfg.rate_hz))

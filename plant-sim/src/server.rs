@@ -50,12 +50,53 @@ pub enum ServeError {
     Integration { seq: u64, fault: crate::PlantFault },
 }
 
-fn joint_state(instance_id: u32, seq: u64, status: u32, s: &PlantState) -> JointState {
+/// What the watchdog and the command validation saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WatchdogCounters {
+    /// Periods with no command in time (safe torque applied).
+    pub watchdog_misses: u64,
+    /// Times the communication-lost latch was set.
+    pub latches: u64,
+    /// Commands with a foreign protocol version or instance (ignored).
+    pub bad_header: u64,
+    /// Commands with a non-finite or out-of-range torque (safe torque applied).
+    pub bad_torque: u64,
+    /// Control commands ignored because the latch was set.
+    pub ignored_while_latched: u64,
+}
+
+/// Largest torque magnitude a command may carry, N m; anything beyond is a bad command.
+pub const MAX_COMMAND_TORQUE_NM: f64 = 1e4;
+
+fn valid_torque(tau: &[f64; rtarm_protocol::N_JOINTS]) -> bool {
+    tau.iter().all(|v| v.is_finite() && v.abs() <= MAX_COMMAND_TORQUE_NM)
+}
+
+/// The configured safe torque at the current state: zero, or viscous braking -K_d theta_dot.
+fn safe_torque(w: &crate::config::WatchdogConfig, s: &PlantState) -> VecN {
+    match w.safe_torque {
+        crate::config::SafeTorque::Zero => VecN::zeros(),
+        crate::config::SafeTorque::Braking => -VecN::from(w.braking_kd_nms).component_mul(&s.theta_dot),
+    }
+}
+
+/// A session number for this start of the plant: nonzero, and different from
+/// the previous start's with overwhelming probability.
+fn new_session() -> u32 {
+    let x = clock::now_ns() ^ (u64::from(std::process::id()) << 32);
+    // SplitMix64 finaliser.
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    ((z ^ (z >> 31)) as u32).max(1)
+}
+
+fn joint_state(instance_id: u32, session: u32, seq: u64, status: u32, s: &PlantState) -> JointState {
     let mut m = JointState {
         header: Header::new(instance_id, seq, 0),
         t_s: s.t_s,
         status,
-        _reserved: 0,
+        session,
         theta: [0.0; rtarm_protocol::N_JOINTS],
         theta_dot: [0.0; rtarm_protocol::N_JOINTS],
         x: [0.0; rtarm_protocol::N_TASK],
@@ -114,8 +155,9 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         return Err(ServeError::NoController { service: instance.state_service(), timeout_ms: t.startup_timeout_ms });
     }
 
+    let session = new_session();
     let publish = |seq: u64, status: u32, s: &PlantState| -> Result<u64, ServeError> {
-        let mut m = joint_state(id, seq, status, s);
+        let mut m = joint_state(id, session, seq, status, s);
         let now = clock::now_ns();
         m.header.stamp_ns = now;
         state_out.send(&m)?;
@@ -125,8 +167,15 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     let mut state = plant.state();
     let mut seq: u64 = 0;
     let mut stale: u64 = 0;
+    let w = cfg.watchdog;
+    let watchdog_ns = (w.deadline_ms * 1e6) as u64;
+    let mut misses: u32 = 0;
+    let mut latched = false;
+    let mut counters = WatchdogCounters::default();
+    // Status bits of the next state: what was applied over the period before it.
+    let mut status: u32 = 0;
     let t0 = clock::now_ns();
-    let mut published_ns = publish(seq, 0, &state)?;
+    let mut published_ns = publish(seq, status, &state)?;
     let mut last_cmd_ns: Option<u64> = None;
     let mut next_report = t0 + 1_000_000_000;
     let mut window_ticks: u64 = 0;
@@ -134,34 +183,90 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     // Every way out of the loop names the end, the status bits of the plant's
     // last state, and whether the controller's last command has been seen.
     let (end, final_status, controller_done): (Result<ServeEnd, ServeError>, u32, bool) = loop {
-        // Wait for the command that answers state `seq`.
-        let timeout_ms = if seq == 0 { t.startup_timeout_ms } else { t.peer_timeout_ms };
-        let deadline = published_ns + timeout_ms * 1_000_000;
+        // Wait for the command that answers state `seq`. The first state waits
+        // for the controller's start (the arm is at rest and nothing is applied);
+        // every later one has the watchdog deadline.
+        let deadline = if seq == 0 && last_cmd_ns.is_none() {
+            published_ns + t.startup_timeout_ms * 1_000_000
+        } else {
+            published_ns + watchdog_ns
+        };
         let expected = match t.pacing {
             Pacing::Fast => None,
             _ => last_cmd_ns.map(|c| c + period_ns),
         };
-        let cmd = match cmd_in.recv_until(deadline, expected)? {
-            Received::Message(c) => c,
+        // What to apply over the next period: the command's torque or the safe torque.
+        let tau = match cmd_in.recv_until(deadline, expected)? {
+            Received::Message(cmd) => {
+                if cmd.header.protocol_version != PROTOCOL_VERSION || cmd.header.instance_id != id {
+                    // Not our controller's: never obeyed.
+                    counters.bad_header += 1;
+                    continue;
+                }
+                if cmd.flags & command_flags::SHUTDOWN != 0 {
+                    break (Ok(ServeEnd::ControllerShutdown), 0, true);
+                }
+                if cmd.state_seq != seq {
+                    // An answer to an older state (it arrived after we moved on): not ours to apply.
+                    stale += 1;
+                    continue;
+                }
+                last_cmd_ns = Some(clock::now_ns());
+                match cmd.mode {
+                    command_mode::RESET => {
+                        if latched {
+                            tracing::info!(seq, "communication-lost latch cleared by the controller");
+                        }
+                        latched = false;
+                        misses = 0;
+                        status = 0;
+                        safe_torque(&w, &state)
+                    }
+                    _ if latched => {
+                        // Only an explicit reset clears the latch.
+                        counters.ignored_while_latched += 1;
+                        continue;
+                    }
+                    command_mode::CONTROL if valid_torque(&cmd.tau) => {
+                        misses = 0;
+                        status = 0;
+                        VecN::from(cmd.tau)
+                    }
+                    command_mode::CONTROL => {
+                        counters.bad_torque += 1;
+                        misses = 0;
+                        status = state_status::SAFE_TORQUE;
+                        safe_torque(&w, &state)
+                    }
+                    _ => {
+                        misses = 0;
+                        status = 0;
+                        safe_torque(&w, &state)
+                    }
+                }
+            }
+            Received::Timeout if seq == 0 && last_cmd_ns.is_none() => {
+                break (
+                    Err(ServeError::ControllerTimeout { seq, timeout_ms: t.startup_timeout_ms }),
+                    state_status::COMM_LOST,
+                    false,
+                );
+            }
             Received::Timeout => {
-                break (Err(ServeError::ControllerTimeout { seq, timeout_ms }), state_status::COMM_LOST, false);
+                // Watchdog: no command in time. Apply the safe torque for this
+                // period and move on; latch after `latch-after-misses` in a row.
+                misses = misses.saturating_add(1);
+                counters.watchdog_misses += 1;
+                if misses >= w.latch_after_misses && !latched {
+                    latched = true;
+                    counters.latches += 1;
+                    tracing::warn!(seq, misses, "communication lost: safe torque latched until the controller resets");
+                }
+                status = state_status::SAFE_TORQUE | if latched { state_status::COMM_LOST } else { 0 };
+                safe_torque(&w, &state)
             }
             Received::Shutdown => break (Ok(ServeEnd::Signal), 0, false),
         };
-        if cmd.header.protocol_version != PROTOCOL_VERSION || cmd.header.instance_id != id {
-            let e = ServeError::BadHeader { seq, got: cmd.header.protocol_version, instance: cmd.header.instance_id, ours: id };
-            break (Err(e), state_status::PLANT_FAULT, false);
-        }
-        if cmd.flags & command_flags::SHUTDOWN != 0 {
-            break (Ok(ServeEnd::ControllerShutdown), 0, true);
-        }
-        if cmd.state_seq != seq {
-            // An answer to an older state (it arrived after we moved on): not ours to apply.
-            stale += 1;
-            continue;
-        }
-        last_cmd_ns = Some(clock::now_ns());
-        let tau = if cmd.mode == command_mode::CONTROL { VecN::from(cmd.tau) } else { VecN::zeros() };
 
         if cfg.run.ticks.is_some_and(|n| seq + 1 >= n) {
             // The last state has been answered.
@@ -175,12 +280,21 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
             Err(fault) => break (Err(ServeError::Integration { seq, fault }), state_status::PLANT_FAULT, false),
         };
         seq += 1;
-        published_ns = publish(seq, 0, &state)?;
+        published_ns = publish(seq, status, &state)?;
         window_ticks += 1;
 
         // Once a second, between ticks: one statistics line.
         if published_ns >= next_report {
-            tracing::info!(ticks = seq, per_s = window_ticks, stale_commands = stale, "plant running");
+            tracing::info!(
+                ticks = seq,
+                per_s = window_ticks,
+                stale_commands = stale,
+                watchdog_misses = counters.watchdog_misses,
+                latched,
+                bad_header = counters.bad_header,
+                bad_torque = counters.bad_torque,
+                "plant running"
+            );
             window_ticks = 0;
             next_report += 1_000_000_000;
             if next_report < published_ns {
@@ -188,6 +302,7 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
             }
         }
     };
+    tracing::info!(?counters, "plant watchdog and validation counters");
 
     // The plant's last state (the last good one) says that it stops. Before the
     // plant exits, the controller must have read it: wait for the controller's

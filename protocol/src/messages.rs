@@ -55,7 +55,9 @@ pub struct JointState {
     pub t_s: f64,
     /// [`state_status`] bits.
     pub status: u32,
-    pub _reserved: u32,
+    /// Random number chosen when the plant (or driver) starts: a new value means
+    /// the plant restarted and its sequence numbers start again.
+    pub session: u32,
     /// Joint angles, rad.
     pub theta: [f64; N_JOINTS],
     /// Joint velocities, rad/s.
@@ -73,6 +75,9 @@ pub mod command_mode {
     /// The controller commands the safe state (its `tau` is zero); sent on a
     /// controller fault and as the last command before the controller stops.
     pub const SAFE: u32 = 2;
+    /// Clears the plant's communication-lost latch; the plant applies its safe
+    /// torque for this period and accepts control commands again.
+    pub const RESET: u32 = 3;
 }
 
 /// Bits of [`TorqueCommand::flags`].
@@ -111,6 +116,10 @@ pub mod telemetry_flags {
     /// disconnects; the controller waits for that (bounded) before it exits,
     /// because iceoryx2 drops the unread samples of a publisher that is gone.
     pub const FINAL: u32 = 1 << 3;
+    /// The controller holds the safe state, waiting for a plant it can sync to.
+    pub const HOLDING: u32 = 1 << 4;
+    /// First tick after a re-synchronisation (after a hold or a plant restart).
+    pub const RESYNC: u32 = 1 << 5;
 }
 
 /// Values of [`Telemetry::fault`] (0 = none).
@@ -126,6 +135,12 @@ pub mod fault_code {
     pub const BAD_SEQUENCE: u32 = 4;
     /// The plant reported a fault in its status bits.
     pub const PLANT_FAULT: u32 = 5;
+    /// A state field is not finite or physically impossible.
+    pub const BAD_VALUE: u32 = 6;
+    /// The plant latched communication-lost (its watchdog); the controller resets it.
+    pub const COMM_LOST: u32 = 7;
+    /// The joint-limit hard guard tripped.
+    pub const JOINT_GUARD: u32 = 8;
 }
 
 /// Per-tick telemetry of the controller: the state it saw, the torque it sent,
@@ -194,5 +209,14 @@ pub struct Telemetry {
     /// Heap allocations the control thread made during the previous tick (from
     /// one wake-up to the next, IPC included); `u32::MAX` when not measured.
     pub heap_allocations: u32,
+    /// [`state_status`] bits of the state this message is about.
+    pub state_status: u32,
+    /// Faults detected since start (bad header, bad value, out of sequence,
+    /// stale plant, communication lost, ...).
+    pub fault_count: u32,
+    /// Re-synchronisations with the plant since start.
+    pub resyncs: u32,
+    /// Command-shaping bits of this tick (saturation, rate limit, joint guard).
+    pub shaping_flags: u32,
     pub _reserved: u32,
 }

@@ -58,7 +58,7 @@ fn joint_state_layout_is_pinned() {
             ("header", offset_of!(JointState, header), 0),
             ("t_s", offset_of!(JointState, t_s), 24),
             ("status", offset_of!(JointState, status), 32),
-            ("_reserved", offset_of!(JointState, _reserved), 36),
+            ("session", offset_of!(JointState, session), 36),
             ("theta", offset_of!(JointState, theta), 40),
             ("theta_dot", offset_of!(JointState, theta_dot), 64),
             ("x", offset_of!(JointState, x), 88),
@@ -88,7 +88,7 @@ fn telemetry_layout_is_pinned() {
     check(
         "Telemetry",
         size_of::<Telemetry>(),
-        408,
+        424,
         &[
             ("header", offset_of!(Telemetry, header), 0),
             ("state_seq", offset_of!(Telemetry, state_seq), 24),
@@ -119,7 +119,11 @@ fn telemetry_layout_is_pinned() {
             ("rt_flags", offset_of!(Telemetry, rt_flags), 392),
             ("rt_priority", offset_of!(Telemetry, rt_priority), 396),
             ("heap_allocations", offset_of!(Telemetry, heap_allocations), 400),
-            ("_reserved", offset_of!(Telemetry, _reserved), 404),
+            ("state_status", offset_of!(Telemetry, state_status), 404),
+            ("fault_count", offset_of!(Telemetry, fault_count), 408),
+            ("resyncs", offset_of!(Telemetry, resyncs), 412),
+            ("shaping_flags", offset_of!(Telemetry, shaping_flags), 416),
+            ("_reserved", offset_of!(Telemetry, _reserved), 420),
         ],
     );
 }
