@@ -68,6 +68,7 @@ pub fn open_node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(setup("create the node"))?;
+    restrict_global_segment(&config);
     let cleaned = node.try_cleanup_dead_nodes();
     if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
         tracing::warn!(
@@ -77,6 +78,31 @@ pub fn open_node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
         );
     }
     Ok(node)
+}
+
+/// iceoryx2 creates every shared-memory segment and file of a domain owner-only
+/// (0600) except its global management segment, a 16-byte node counter that it
+/// makes world-writable (0666) so that any user's node can count. rtarm runs all
+/// processes of a domain as one user, so it takes the world and group write
+/// permission away (0600) from the segment when this process owns it: no other
+/// user can write anything of the domain (docs/protocol.md, Security).
+fn restrict_global_segment(config: &Config) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&prefix) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        if let Ok(meta) = e.metadata() {
+            if meta.uid() == me && meta.mode() & 0o022 != 0 {
+                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
 }
 
 /// Settings of a publish-subscribe service (see `rtarm_protocol::lockstep_service`).
