@@ -1,0 +1,56 @@
+//! Torque saturation, rate limit and the joint-limit hard guard in the real
+//! daemon: flagged in telemetry when active, and the published torque obeys them.
+
+use rtarm_daemon::safety::{shaping_flags, JointGuardConfig};
+use rtarm_ipc::Pacing;
+use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_protocol::fault_code;
+use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain};
+
+fn run(name: &str, edit: impl FnOnce(&mut rtarm_daemon::safety::SafetyConfig)) -> Vec<rtarm_protocol::Telemetry> {
+    let d = Domain::new(name);
+    let o = ipc_options(&d, Pacing::Fast);
+    let s = paper_scenario(Some(1.999));
+    let mut dc = daemon_config(&s, &o);
+    edit(&mut dc.safety);
+    let pc = plant_config(&s, &o);
+    let r = record_run(&d, &dc, &pc, &[]);
+    assert!(r.daemon.success() && r.plant.success(), "daemon {}:\n{}", r.daemon, r.daemon_log);
+    assert_eq!(r.frames.len(), 2000);
+    r.frames
+}
+
+#[test]
+fn saturation_bounds_every_published_torque_and_is_flagged_when_active() {
+    // The paper's 1 kHz transient reaches about 30 N m; saturate at 2 N m.
+    let frames = run("saturation", |c| c.torque_max_nm = Some([2.0; 3]));
+    let mut active = 0;
+    for f in &frames {
+        assert!(f.tau.iter().all(|t| t.abs() <= 2.0), "tick {}: {:?}", f.state_seq, f.tau);
+        let at_bound = f.tau.iter().any(|t| t.abs() == 2.0);
+        assert_eq!(f.shaping_flags & shaping_flags::SATURATED != 0, at_bound, "tick {}", f.state_seq);
+        active += usize::from(at_bound);
+    }
+    assert!(active > 10, "saturation was active on {active} ticks");
+}
+
+#[test]
+fn joint_guard_trips_at_the_limit_and_the_torque_ramps_to_zero_under_the_rate_limit() {
+    // theta2 passes 0.7 rad at about 0.9 s in the paper scenario.
+    let frames = run("joint_guard", |c| {
+        c.joint_guard = Some(JointGuardConfig { min_rad: [0.45, 0.45, 0.05], max_rad: [2.05, 0.7, 6.05], velocity_margin_s: 0.0 });
+        c.torque_rate_max_nm_s = Some([2000.0; 3]);
+    });
+    let trip = frames.iter().position(|f| f.fault == fault_code::JOINT_GUARD).expect("the guard tripped");
+    assert!(frames[trip].theta[1] > 0.7, "tripped at theta2 = {}", frames[trip].theta[1]);
+    assert!(frames[..trip].iter().all(|f| f.theta[1] <= 0.7 && f.shaping_flags & shaping_flags::GUARD_TRIPPED == 0));
+    // Latched from there on; the torque steps by at most 2 N m per tick down to 0 and stays there.
+    for w in frames[trip..].windows(2) {
+        assert_ne!(w[1].shaping_flags & shaping_flags::GUARD_TRIPPED, 0);
+        for i in 0..3 {
+            assert!((w[1].tau[i] - w[0].tau[i]).abs() <= 2.0 + 1e-9, "tick {}: step {}", w[1].state_seq, w[1].tau[i] - w[0].tau[i]);
+            assert!(w[1].tau[i].abs() <= w[0].tau[i].abs() + 1e-12, "tick {}: the torque does not grow again", w[1].state_seq);
+        }
+    }
+    assert_eq!(frames.last().unwrap().tau, [0.0; 3]);
+}
