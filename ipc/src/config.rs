@@ -87,7 +87,8 @@ pub enum WakeStrategy {
     /// RT throttling stops a thread that never sleeps for 50 ms of every second.
     Spin,
     /// Block on an iceoryx2 event (messages) or on `clock_nanosleep` (deadlines):
-    /// no CPU while waiting, tens of microseconds of wake-up latency.
+    /// no CPU while waiting, tens of microseconds of wake-up latency. On a topic
+    /// without an event service (telemetry) it polls every 200 µs.
     Event,
     /// Sleep until `spin-margin-us` before the expected time, then busy-poll.
     /// Messages whose arrival time is not known in advance are polled.

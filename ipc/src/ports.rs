@@ -273,6 +273,9 @@ pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
     margin_ns: u64,
 }
 
+/// Poll interval of the `event` strategy on a topic without an event service, ns.
+const EVENTLESS_POLL_NS: u64 = 200_000;
+
 /// Longest single block in an event wait, so that a shutdown request is seen promptly.
 const EVENT_SLICE: Duration = Duration::from_millis(10);
 
@@ -346,6 +349,13 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                         Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
                         Err(_) => return Err(IpcError::Wait),
                     }
+                }
+                (WakeStrategy::Event, None) => {
+                    // No event service to block on (telemetry): poll gently.
+                    if crate::shutdown::requested() {
+                        return Ok(Received::Shutdown);
+                    }
+                    clock::sleep_until_ns((now + EVENTLESS_POLL_NS).min(deadline_ns));
                 }
                 (WakeStrategy::SleepThenSpin, _) => match expected_ns {
                     Some(exp) if now + self.margin_ns < exp => {

@@ -1053,6 +1053,12 @@ fn run_case(bench: &Bench, o: &JitterOptions, rate: u32, load: Load) -> anyhow::
             a.missed,
             b.missed
         );
+        if !(a.rt.fifo && a.rt.mlock && a.rt.pinned) {
+            eprintln!(
+                "jitter: warning: the controller's real-time setup was not fully granted (SCHED_FIFO {}, mlock {}, pinned {}); see its log",
+                a.rt.fifo, a.rt.mlock, a.rt.pinned
+            );
+        }
         if !b.stderr.is_empty() {
             tracing::warn!("cyclictest wrote on stderr: {}", b.stderr);
         }
@@ -1212,6 +1218,25 @@ pub fn case_table(c: &CaseReport) -> String {
         let _ =
             writeln!(t, "  {name:<20}  p50 {:.2}  p99 {:.2}  p99.9 {:.2}  max {:.1} µs", h.p50, h.p99, h.p999, h.max);
     }
+    let mean_busy = |side: fn(&PairReport) -> &MachineState| -> String {
+        let n = c.pairs.len().max(1) as f64;
+        let cpus = c.pairs.first().map_or(0, |p| side(p).cpu_busy_pct.len());
+        let v: Vec<String> = (0..cpus)
+            .map(|i| {
+                format!(
+                    "{:.0}",
+                    c.pairs.iter().map(|p| side(p).cpu_busy_pct.get(i).copied().unwrap_or(0.0)).sum::<f64>() / n
+                )
+            })
+            .collect();
+        v.join("/")
+    };
+    let _ = writeln!(
+        t,
+        "  machine: CPU busy % (CPU 0/1, mean over runs) {} during the controller runs, {} during cyclictest's",
+        mean_busy(|p| &p.daemon.machine),
+        mean_busy(|p| &p.cyclictest.machine)
+    );
     let g = &c.goals_met;
     let ok = |b: bool| if b { "met" } else { "missed" };
     let _ = writeln!(
@@ -1295,6 +1320,7 @@ fn panel(
     let mut chart = ChartBuilder::on(area)
         .caption(name, (FONT, 20))
         .margin(15)
+        .margin_right(35)
         .x_label_area_size(50)
         .y_label_area_size(70)
         .build_cartesian_2d((x_lo..x_hi).log_scale(), (y_lo..y_hi).log_scale())?;

@@ -58,6 +58,14 @@ impl Domain {
     }
 }
 
+impl Drop for Domain {
+    /// Also after a failed test: the resources of its (killed) processes are
+    /// removed, so one failure does not leave /dev/shm residue behind.
+    fn drop(&mut self) {
+        let _ = rtarm_ipc::cleanup_domain(&self.ipc());
+    }
+}
+
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     if let Ok(rd) = std::fs::read_dir(dir) {
         for e in rd.flatten() {

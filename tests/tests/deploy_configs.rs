@@ -16,6 +16,12 @@ fn example_daemon_config_is_the_paper_controller_in_timer_pacing() {
     assert_eq!(cfg.run.ticks, None);
     assert_eq!(cfg.ipc.instance, "rtarm");
     assert_eq!(cfg.realtime, rtarm_ipc::RealtimeConfig::fifo(80, Some(1)));
+    assert_eq!(cfg.safety.torque_max_nm, Some([50.0; 3]));
+    let guard = cfg.safety.joint_guard.expect("the example guards the joints");
+    // The hard guard lies outside the sub-task's limits (it is the last line, not the first).
+    for i in 0..3 {
+        assert!(guard.min_rad[i] < cfg.controller.limits.min_rad[i] && guard.max_rad[i] > cfg.controller.limits.max_rad[i]);
+    }
 }
 
 #[test]
