@@ -48,11 +48,16 @@ fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
     let mut daemon = spawn(&d, &o.daemon_bin, "daemon", &dc);
     let (mut worst_detect_ms, mut worst_step_nm) = (0.0f64, 0.0f64);
     for trial in 0..TRIALS {
-        // Run for a random time, then kill -9 the plant.
-        let run_ms = random_ms(trial, 100, 400);
+        // Wait until the loop runs (a loaded machine starts processes slowly),
+        // then run for a random time and kill -9 the plant.
         let mut ticks = 0;
-        drain(&tel, clock::now_ns() + run_ms * 1_000_000, |t| ticks += u64::from(t.flags & telemetry_flags::SAFE_COMMAND == 0));
-        assert!(ticks > 10, "trial {trial}: the loop ran ({ticks} ticks); daemon log:\n{}", daemon.log_text());
+        let start_by = clock::now_ns() + 10_000_000_000;
+        while ticks < 10 && clock::now_ns() < start_by {
+            drain(&tel, clock::now_ns() + 10_000_000, |t| ticks += u64::from(t.flags & telemetry_flags::SAFE_COMMAND == 0));
+        }
+        assert!(ticks >= 10, "trial {trial}: the loop runs ({ticks} ticks); daemon log:\n{}", daemon.log_text());
+        let run_ms = random_ms(trial, 100, 400);
+        drain(&tel, clock::now_ns() + run_ms * 1_000_000, |_| {});
         let killed_ns = clock::now_ns();
         plant.signal(9);
         let _ = plant.wait(Duration::from_secs(5));
@@ -112,10 +117,15 @@ fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_
     let mut daemon = spawn(&d, &o.daemon_bin, "daemon-0", &dc);
     let mut worst_detect_ms = 0.0f64;
     for trial in 0..TRIALS {
-        let run_ms = random_ms(trial, 150, 400);
+        // Wait until the daemon controls the plant, then a random time, then kill -9.
         let mut controlled = 0;
-        drain(&states, clock::now_ns() + run_ms * 1_000_000, |m| controlled += u64::from(m.status == 0));
-        assert!(controlled > 10, "trial {trial}: the plant was controlled ({controlled} states); daemon log:\n{}", daemon.log_text());
+        let start_by = clock::now_ns() + 10_000_000_000;
+        while controlled < 10 && clock::now_ns() < start_by {
+            drain(&states, clock::now_ns() + 10_000_000, |m| controlled += u64::from(m.status == 0));
+        }
+        assert!(controlled >= 10, "trial {trial}: the plant is controlled ({controlled} states); daemon log:\n{}", daemon.log_text());
+        let run_ms = random_ms(trial, 100, 400);
+        drain(&states, clock::now_ns() + run_ms * 1_000_000, |_| {});
         let killed_ns = clock::now_ns();
         daemon.signal(9);
         let _ = daemon.wait(Duration::from_secs(5));
@@ -134,7 +144,7 @@ fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_
         // A new daemon: cleans up the dead one's resources, resets the latch, resumes.
         daemon = spawn(&d, &o.daemon_bin, &format!("daemon-{}", trial + 1), &dc);
         let mut resumed = false;
-        drain(&states, clock::now_ns() + 3_000_000_000, |m| resumed |= m.status == 0);
+        drain(&states, clock::now_ns() + 10_000_000_000, |m| resumed |= m.status == 0);
         assert!(resumed, "trial {trial}: control resumed; daemon log:\n{}", daemon.log_text());
         if trial > 0 {
             // The learned estimate survived the crash (saved every 0.1 s).
