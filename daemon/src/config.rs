@@ -64,7 +64,7 @@ impl Gains {
 
 /// The initial least-squares gain Gamma(t0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, tag = "kind", rename_all = "kebab-case")]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "kebab-case", rename_all_fields = "kebab-case")]
 pub enum Gamma0 {
     /// The paper's literal Gamma(t0) = I_9 on phi. In the link-data coordinates this is the
     /// information L^T L, plus `null-space-information` on the two directions of psi that

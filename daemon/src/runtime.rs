@@ -73,7 +73,7 @@ pub enum DaemonConfigError {
     Io { path: String, source: std::io::Error },
     #[error("daemon config {path} is malformed: {source}")]
     Parse { path: String, source: toml::de::Error },
-    #[error("daemon config {path}: controller.{source}")]
+    #[error("daemon config {path}: {source}")]
     Controller { path: String, source: crate::ConfigError },
     #[error("daemon config {path}: {source}")]
     Ipc { path: String, source: rtarm_ipc::IpcConfigError },

@@ -203,7 +203,7 @@ impl Case {
         path
     }
 
-    /// Runs the daemon on the file: exit status 1, no panic, no residue; returns (path, stderr).
+    /// Runs the binary on the file: exit status 1, no panic, no residue; returns (path, stderr).
     fn run(&self) -> (String, String) {
         let path = self.write();
         let out = Command::new(DAEMON).arg("--config").arg(&path).env_remove("RUST_LOG").output().unwrap();
@@ -809,19 +809,16 @@ fn test_hooks_late_by_10_s_is_accepted() {
 // "controller." and so does ConfigError.
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.rate-hz` (controller. prefix added twice)"]
 fn controller_rate_below_10_hz_is_refused() {
     Case::new().set("[controller]", "rate-hz", "9.99").rejects("controller.rate-hz = 9.99 is out of range: must lie in [10, 100000] Hz");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.rate-hz` (controller. prefix added twice)"]
 fn controller_rate_above_100_khz_is_refused() {
     Case::new().set("[controller]", "rate-hz", "100001.0").rejects("controller.rate-hz = 100001 is out of range: must lie in [10, 100000] Hz");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.rate-hz` (controller. prefix added twice)"]
 fn controller_rate_nan_is_refused() {
     Case::new().set("[controller]", "rate-hz", "nan").rejects("controller.rate-hz = NaN is out of range: must lie in [10, 100000] Hz");
 }
@@ -832,7 +829,6 @@ fn controller_rate_of_wrong_type_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.geometry.…` (controller. prefix added twice)"]
 fn controller_link_length_at_1_mm_is_refused() {
     Case::new()
         .replace("link-lengths-m = [0.4, 0.36, 0.32]", "link-lengths-m = [0.001, 0.36, 0.32]")
@@ -840,7 +836,6 @@ fn controller_link_length_at_1_mm_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.geometry.…` (controller. prefix added twice)"]
 fn controller_link_length_of_100_m_is_refused() {
     Case::new()
         .replace("link-lengths-m = [0.4, 0.36, 0.32]", "link-lengths-m = [0.4, 0.36, 100.0]")
@@ -855,7 +850,14 @@ fn controller_link_lengths_of_wrong_length_are_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.limits.…` (controller. prefix added twice)"]
+#[ignore = "BUG: 4 link lengths are accepted: extra array elements are silently dropped (serde/toml fixed-size arrays)"]
+fn controller_link_lengths_with_an_extra_element_are_refused() {
+    Case::new()
+        .replace("link-lengths-m = [0.4, 0.36, 0.32]", "link-lengths-m = [0.4, 0.36, 0.32, 7.0]")
+        .malformed(&["link-lengths-m = [0.4, 0.36, 0.32, 7.0]", "invalid length 4", "expected an array of length 3"]);
+}
+
+#[test]
 fn controller_limits_min_zero_is_refused() {
     Case::new()
         .set("[controller.limits]", "min-rad", "[0.0, 0.5, 0.1]")
@@ -863,7 +865,6 @@ fn controller_limits_min_zero_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.limits.…` (controller. prefix added twice)"]
 fn controller_limits_max_not_above_min_is_refused() {
     Case::new()
         .set("[controller.limits]", "max-rad", "[2.0, 0.5, 6.0]")
@@ -871,7 +872,6 @@ fn controller_limits_max_not_above_min_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.limits.…` (controller. prefix added twice)"]
 fn controller_limits_max_of_100_rad_is_refused() {
     Case::new()
         .set("[controller.limits]", "max-rad", "[2.0, 2.0, 100.0]")
@@ -879,49 +879,41 @@ fn controller_limits_max_of_100_rad_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_alpha_zero_is_refused() {
     Case::new().set("[controller.gains]", "alpha", "0.0").rejects("controller.gains.alpha = 0 is out of range: must lie in (0, 1e4] 1/s");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_sigma1_negative_is_refused() {
     Case::new().set("[controller.gains]", "sigma1", "-1.0").rejects("controller.gains.sigma1 = -1 is out of range: must lie in (0, 1e4] 1/s");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_sigma2_above_1e4_is_refused() {
     Case::new().set("[controller.gains]", "sigma2", "10001.0").rejects("controller.gains.sigma2 = 10001 is out of range: must lie in (0, 1e4] 1/s");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_k_n_zero_is_refused() {
     Case::new().set("[controller.gains]", "k-n", "0.0").rejects("controller.gains.k-n = 0 is out of range: must lie in (0, 1e4] 1/s");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_k_y_above_1e3_is_refused() {
     Case::new().set("[controller.gains]", "k-y", "1001.0").rejects("controller.gains.k-y = 1001 is out of range: must lie in (0, 1e3]");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_k_y_zero_is_refused() {
     Case::new().set("[controller.gains]", "k-y", "0.0").rejects("controller.gains.k-y = 0 is out of range: must lie in (0, 1e3]");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_k_s_negative_is_refused() {
     Case::new().set("[controller.gains]", "k-s", "-0.5").rejects("controller.gains.k-s = -0.5 is out of range: must lie in [0, 1e4]");
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.gains.…` (controller. prefix added twice)"]
 fn controller_gain_k_s_above_1e4_is_refused() {
     Case::new().set("[controller.gains]", "k-s", "10001.0").rejects("controller.gains.k-s = 10001 is out of range: must lie in [0, 1e4]");
 }
@@ -932,7 +924,6 @@ fn controller_gains_missing_k_s_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_inertia_floor_zero_is_refused() {
     Case::new()
         .set("[controller.estimator]", "inertia-floor-kgm2", "0.0")
@@ -940,7 +931,6 @@ fn controller_inertia_floor_zero_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_inertia_floor_above_1_is_refused() {
     Case::new()
         .set("[controller.estimator]", "inertia-floor-kgm2", "1.5")
@@ -948,7 +938,6 @@ fn controller_inertia_floor_above_1_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_mass_floor_zero_is_refused() {
     Case::new()
         .set("[controller.estimator]", "mass-floor-kg", "0.0")
@@ -956,7 +945,6 @@ fn controller_mass_floor_zero_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_mass_floor_above_100_kg_is_refused() {
     Case::new()
         .set("[controller.estimator]", "mass-floor-kg", "101.0")
@@ -964,7 +952,6 @@ fn controller_mass_floor_above_100_kg_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_initial_link_data_above_1e4_is_refused() {
     Case::new()
         .set("[controller.estimator]", "initial-link-data", "[10001.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]")
@@ -972,7 +959,6 @@ fn controller_initial_link_data_above_1e4_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_initial_link_data_below_minus_1e4_is_refused() {
     Case::new()
         .set("[controller.estimator]", "initial-link-data", "[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10001.0]")
@@ -980,7 +966,6 @@ fn controller_initial_link_data_below_minus_1e4_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_gamma0_diagonal_zero_is_refused() {
     Case::new()
         .set("[controller.estimator.gamma0]", "diagonal", "[0.0, 90.0, 14.4, 2.304, 90.0, 14.4, 2.304, 1000.0, 1000.0, 1000.0]")
@@ -988,7 +973,6 @@ fn controller_gamma0_diagonal_zero_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.estimator.…` (controller. prefix added twice)"]
 fn controller_gamma0_diagonal_above_1e12_is_refused() {
     Case::new()
         .set("[controller.estimator.gamma0]", "diagonal", "[2.304, 90.0, 14.4, 2.304, 90.0, 14.4, 2.304, 1000.0, 1000.0, 1e13]")
@@ -1006,7 +990,6 @@ fn paper_phi_identity(extra: &str) -> Case {
 }
 
 #[test]
-#[ignore = "BUG: key `null-space-information` is refused (serde rename_all on the enum renames variants only; it expects `null_space_information`), and the controller. prefix is doubled"]
 fn controller_gamma0_null_space_information_zero_is_refused() {
     paper_phi_identity("null-space-information = 0.0")
         .rejects("controller.estimator.gamma0.null-space-information = 0 is out of range: must lie in (0, 1e12]");
@@ -1032,7 +1015,6 @@ fn controller_gamma0_unknown_key_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.trajectory.…` (controller. prefix added twice)"]
 fn controller_trajectory_speed_above_10_m_s_is_refused() {
     Case::new()
         .set("[controller.trajectory]", "speed-m-s", "[10.5, 0.05]")
@@ -1040,7 +1022,6 @@ fn controller_trajectory_speed_above_10_m_s_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.trajectory.…` (controller. prefix added twice)"]
 fn controller_trajectory_omega_zero_is_refused() {
     Case::new()
         .set("[controller.trajectory]", "omega-rad-s", "[0.1, 0.0]")
@@ -1048,7 +1029,6 @@ fn controller_trajectory_omega_zero_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.trajectory.…` (controller. prefix added twice)"]
 fn controller_trajectory_omega_above_1e3_is_refused() {
     Case::new()
         .set("[controller.trajectory]", "omega-rad-s", "[1001.0, 0.2]")
@@ -1056,7 +1036,6 @@ fn controller_trajectory_omega_above_1e3_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: message prints `controller.controller.trajectory.…` (controller. prefix added twice)"]
 fn controller_trajectory_start_beyond_100_m_is_refused() {
     Case::new()
         .after("[controller.trajectory]", "start-m = [0.0, 101.0]")
@@ -1095,7 +1074,12 @@ fn controller_values_just_inside_their_bounds_are_accepted() {
             "link lengths just inside (0.001, 100)",
             Case::new().replace("link-lengths-m = [0.4, 0.36, 0.32]", "link-lengths-m = [0.0011, 0.36, 99.9]"),
         ),
-        ("limits: small min, max just below 100", Case::new().set("[controller.limits]", "min-rad", "[1e-9, 0.5, 0.1]").set("[controller.limits]", "max-rad", "[2.0, 2.0, 99.9]")),
+        (
+            "limits: small min, max just below 100",
+            Case::new()
+                .set("[controller.limits]", "min-rad", "[1e-9, 0.5, 0.1]")
+                .set("[controller.limits]", "max-rad", "[2.0, 2.0, 99.9]"),
+        ),
         (
             "gains at their upper bounds",
             Case::new()
@@ -1137,7 +1121,6 @@ fn controller_values_just_inside_their_bounds_are_accepted() {
 }
 
 #[test]
-#[ignore = "BUG: key `null-space-information` is refused (serde rename_all on the enum renames variants only; it expects `null_space_information`)"]
 fn controller_gamma0_null_space_information_in_kebab_case_is_accepted() {
     paper_phi_identity("null-space-information = 1e12").accepted();
 }

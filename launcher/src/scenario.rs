@@ -16,10 +16,10 @@ pub enum ScenarioError {
     OutOfRange { name: String, field: &'static str, value: f64, bound: &'static str },
     #[error("scenario {name}: {source}")]
     Controller { name: String, source: rtarm_daemon::ConfigError },
-    #[error("scenario {name}: plant.{source}")]
+    #[error("scenario {name}: {source}")]
     Plant { name: String, source: rtarm_plant_sim::PlantError },
-    #[error("scenario {name}: plant.{source}")]
-    PlantModel { name: String, source: rtarm_model::ModelError },
+    #[error("scenario {name}: plant.{section}.{source}")]
+    PlantModel { name: String, section: &'static str, source: rtarm_model::ModelError },
     #[error("scenario {name}: name must be 1-64 characters of [A-Za-z0-9_-]")]
     BadName { name: String },
 }
@@ -74,8 +74,8 @@ impl Scenario {
             range(TD[i], self.initial.theta_dot_rad_s[i], self.initial.theta_dot_rad_s[i].abs() <= 100.0, "|theta_dot| must be <= 100 rad/s")?;
         }
         self.controller.validate().map_err(|source| ScenarioError::Controller { name: name(), source })?;
-        self.plant.geometry.validate().map_err(|source| ScenarioError::PlantModel { name: name(), source })?;
-        self.plant.links.validate().map_err(|source| ScenarioError::PlantModel { name: name(), source })?;
+        self.plant.geometry.validate().map_err(|source| ScenarioError::PlantModel { name: name(), section: "geometry", source })?;
+        self.plant.links.validate().map_err(|source| ScenarioError::PlantModel { name: name(), section: "links", source })?;
         self.plant.integrator.validate().map_err(|source| ScenarioError::Plant { name: name(), source })?;
         Ok(())
     }

@@ -133,8 +133,10 @@ pub enum PlantSimConfigError {
     Parse { path: String, source: toml::de::Error },
     #[error("plant config {path}: rate-hz = {value} is out of range: must lie in [10, 100000] Hz")]
     Rate { path: String, value: f64 },
-    #[error("plant config {path}: plant.{source}")]
+    #[error("plant config {path}: {source}")]
     Plant { path: String, source: PlantError },
+    #[error("plant config {path}: plant.{section}.{source}")]
+    Model { path: String, section: &'static str, source: rtarm_model::ModelError },
     #[error("plant config {path}: {source}")]
     Watchdog { path: String, source: PlantError },
     #[error("plant config {path}: {source}")]
@@ -176,7 +178,10 @@ impl PlantSimConfig {
         if !(cfg.rate_hz.is_finite() && (10.0..=100_000.0).contains(&cfg.rate_hz)) {
             return Err(PlantSimConfigError::Rate { path: path(), value: cfg.rate_hz });
         }
-        cfg.plant.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
+        // Each part with the full dotted path of its fields.
+        cfg.plant.geometry.validate().map_err(|source| PlantSimConfigError::Model { path: path(), section: "geometry", source })?;
+        cfg.plant.links.validate().map_err(|source| PlantSimConfigError::Model { path: path(), section: "links", source })?;
+        cfg.plant.integrator.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
         cfg.initial.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
         cfg.watchdog.validate().map_err(|source| PlantSimConfigError::Watchdog { path: path(), source })?;
         cfg.ipc.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;

@@ -34,7 +34,11 @@ fn drain<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox: &In
 fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
     let d = Domain::new("crash_plant");
     let o = ipc_options(&d, Pacing::Timer);
-    let s = paper_scenario(None);
+    // The desired path is re-anchored at the current position on every re-sync;
+    // at the paper's speeds it can leave the workspace from some of the places
+    // the crashes leave the arm, so the path is slowed down (same work per tick).
+    let mut s = paper_scenario(None);
+    s.controller.trajectory.speed_m_s = [0.001, 0.001];
     let mut dc = daemon_config(&s, &o);
     dc.run.ticks = None;
     dc.timing.peer_timeout_ms = 50;
@@ -101,7 +105,11 @@ fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
 fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_and_resumes_ten_times() {
     let d = Domain::new("crash_daemon");
     let o = ipc_options(&d, Pacing::Timer);
-    let s = paper_scenario(None);
+    // The desired path is re-anchored at the current position on every re-sync;
+    // at the paper's speeds it can leave the workspace from some of the places
+    // the crashes leave the arm, so the path is slowed down (same work per tick).
+    let mut s = paper_scenario(None);
+    s.controller.trajectory.speed_m_s = [0.001, 0.001];
     let mut dc = daemon_config(&s, &o);
     dc.run.ticks = None;
     dc.safety.torque_rate_max_nm_s = Some([RATE_NM_S; 3]);
