@@ -11,6 +11,11 @@ use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::Duration;
 
 const TRIALS: usize = 10;
+
+/// The two crash tests run one after the other: each pins its processes to
+/// the same two CPUs at SCHED_FIFO 80, and their timing assertions are about
+/// one survivor at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// The daemon's rate limit in these tests: 2 N m per 1 ms tick.
 const RATE_NM_S: f64 = 2000.0;
 
@@ -22,9 +27,25 @@ fn random_ms(i: usize, lo: u64, hi: u64) -> u64 {
 }
 
 fn drain<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox: &Inbox<T>, until_ns: u64, mut f: impl FnMut(T)) {
+    drain_while(inbox, until_ns, |m| {
+        f(m);
+        true
+    })
+}
+
+/// Receives until `until_ns` or until `f` returns false.
+fn drain_while<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    inbox: &Inbox<T>,
+    until_ns: u64,
+    mut f: impl FnMut(T) -> bool,
+) {
     loop {
         match inbox.recv_until(until_ns, None).unwrap() {
-            Received::Message(m) => f(m),
+            Received::Message(m) => {
+                if !f(m) {
+                    return;
+                }
+            }
             _ => return,
         }
     }
@@ -32,6 +53,7 @@ fn drain<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(inbox: &In
 
 #[test]
 fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let d = Domain::new("crash_plant");
     let o = ipc_options(&d, Pacing::Timer);
     // The desired path is re-anchored at the current position on every re-sync;
@@ -103,6 +125,7 @@ fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
 
 #[test]
 fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_and_resumes_ten_times() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let d = Domain::new("crash_daemon");
     let o = ipc_options(&d, Pacing::Timer);
     // The desired path is re-anchored at the current position on every re-sync;
@@ -139,20 +162,26 @@ fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_
         let _ = daemon.wait(Duration::from_secs(5));
         // The plant's watchdog applies the safe torque within its 20 ms deadline, then latches.
         let (mut first_safe, mut latched) = (None, false);
-        drain(&states, clock::now_ns() + 300_000_000, |m| {
+        let mut seen = Vec::new();
+        drain_while(&states, clock::now_ns() + 1_000_000_000, |m| {
             if m.status & state_status::SAFE_TORQUE != 0 && first_safe.is_none() {
                 first_safe = Some(m.header.stamp_ns);
             }
+            seen.push((m.header.seq, m.status, (m.header.stamp_ns.saturating_sub(killed_ns)) / 1000));
             latched |= m.status & state_status::COMM_LOST != 0;
+            !latched
         });
         let detect_ms = (first_safe.expect("the watchdog applied the safe torque") - killed_ns) as f64 / 1e6;
         worst_detect_ms = worst_detect_ms.max(detect_ms);
         assert!(detect_ms < 20.0 + 100.0, "trial {trial}: safe torque after {detect_ms} ms");
-        assert!(latched, "trial {trial}: communication lost was latched");
+        assert!(latched, "trial {trial}: communication lost was latched; states (seq, status, us after the kill) {seen:?}; plant log:\n{}", plant.log_text());
         // A new daemon: cleans up the dead one's resources, resets the latch, resumes.
         daemon = spawn(&d, &o.daemon_bin, &format!("daemon-{}", trial + 1), &dc);
         let mut resumed = false;
-        drain(&states, clock::now_ns() + 10_000_000_000, |m| resumed |= m.status == 0);
+        drain_while(&states, clock::now_ns() + 10_000_000_000, |m| {
+            resumed |= m.status == 0;
+            !resumed
+        });
         assert!(resumed, "trial {trial}: control resumed; daemon log:\n{}", daemon.log_text());
         if trial > 0 {
             // The learned estimate survived the crash (saved every 0.1 s).
