@@ -276,6 +276,9 @@ pub struct Inbox<T: Debug + Copy + ZeroCopySend + 'static> {
 /// Poll interval of the `event` strategy on a topic without an event service, ns.
 const EVENTLESS_POLL_NS: u64 = 200_000;
 
+/// Shortest event wait, µs (see `recv_until`).
+const MIN_EVENT_WAIT_US: u64 = 20;
+
 /// Longest single block in an event wait, so that a shutdown request is seen promptly.
 const EVENT_SLICE: Duration = Duration::from_millis(10);
 
@@ -341,7 +344,12 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                     if crate::shutdown::requested() {
                         return Ok(Received::Shutdown);
                     }
-                    let slice = Duration::from_nanos(deadline_ns - now).min(EVENT_SLICE);
+                    // Never a zero timeout: the unix-datagram event of iceoryx2 turns
+                    // the timeout into SO_RCVTIMEO, where a value that truncates to
+                    // 0 µs means "wait forever" (seen: a plant watchdog stuck until
+                    // the next command). At least 20 µs, whole microseconds.
+                    let remaining_us = ((deadline_ns - now) / 1000).max(MIN_EVENT_WAIT_US);
+                    let slice = Duration::from_micros(remaining_us).min(EVENT_SLICE);
                     match listener.timed_wait(|_| {}, slice) {
                         Ok(_) => {}
                         // A signal (SIGINT/SIGTERM of our own handler) interrupted the

@@ -123,3 +123,31 @@ fn state_history_hands_the_latest_state_to_a_late_subscriber() {
     assert_eq!(shm_residue(&prefix), Vec::<String>::new());
     assert!(matches!(got, Received::Message(_) | Received::Timeout));
 }
+
+/// Regression: an event wait whose remaining time is below one microsecond
+/// must still end at its deadline (iceoryx2 maps a 0 µs socket timeout to
+/// "forever"; a plant watchdog once hung there until the next command).
+#[test]
+fn event_wait_with_a_sub_microsecond_remainder_still_times_out() {
+    let (_root, cfg, prefix) = domain("subus");
+    let inst = Instance::new(&cfg.instance).unwrap();
+    let node = open_node(&cfg, "n").unwrap();
+    let inbox = Inbox::<TorqueCommand>::open(
+        &node,
+        &inst.command_service(),
+        Some(&inst.command_event()),
+        PubSubSettings::LOCKSTEP,
+        WakeStrategy::Event,
+        0,
+    )
+    .unwrap();
+    for remainder_ns in [1u64, 300, 999, 1000, 1500] {
+        let started = std::time::Instant::now();
+        let got = inbox.recv_until(rtarm_ipc::clock::now_ns() + remainder_ns, None).unwrap();
+        assert_eq!(got, Received::Timeout);
+        assert!(started.elapsed() < std::time::Duration::from_millis(100), "{remainder_ns} ns took {:?}", started.elapsed());
+    }
+    drop((inbox, node));
+    assert!(cleanup_domain(&cfg).unwrap());
+    assert_eq!(shm_residue(&prefix), Vec::<String>::new());
+}
