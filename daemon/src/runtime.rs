@@ -375,6 +375,10 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     }
 
     let end = loop {
+        // Events of this tick, logged once its command and telemetry are out
+        // (no logging inside a tick).
+        let mut resync_log: Option<(u32, u64, u32, Option<crate::checkpoint::RestoreError>)> = None;
+        let mut guard_log: Option<crate::safety::GuardTrip> = None;
         // 1. Trigger. While holding there is no clock: the loop waits for the plant.
         let scheduled = match t.pacing {
             Pacing::Timer if !holding => {
@@ -478,9 +482,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 Ok(c) => c,
                 Err(_) => break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, detail: 0, state_seq: h.seq },
             };
-            if let Err(e) = fresh.restore_estimator(&controller.estimator_state()) {
-                tracing::warn!(error = %e, "re-sync: the learned estimate could not be carried over; using the configured initial values");
-            }
+            let carried = fresh.restore_estimator(&controller.estimator_state()).err();
             controller = fresh;
             resyncs = resyncs.saturating_add(1);
             holding = false;
@@ -489,7 +491,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 t0 = clock::now_ns();
                 slot = 0;
             }
-            tracing::info!(session = state.session, seq = h.seq, resyncs, "re-synchronised with the plant");
+            resync_log = Some((state.session, h.seq, resyncs, carried));
         }
         sync = Some((state.session, h.seq + 1));
         expected_seq = h.seq + 1;
@@ -517,7 +519,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         if let (Some(trip), false) = (shaped.guard, guard_reported) {
             guard_reported = true;
             faults = faults.saturating_add(1);
-            tracing::error!(joint = trip.joint, theta = trip.theta, bound = trip.bound, "joint-limit guard tripped: torque ramps to zero");
+            guard_log = Some(trip);
         }
         let mut cmd = TorqueCommand {
             header: Header::new(id, tick, 0),
@@ -575,6 +577,16 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             undelivered += 1;
         }
         window.record(wake.map(|w| w.max(0) as u64), compute_ns, round_trip, missed);
+        if let Some((session, seq, n, carried)) = resync_log {
+            match carried {
+                None => tracing::info!(session, seq, resyncs = n, "re-synchronised with the plant"),
+                Some(e) => tracing::warn!(session, seq, resyncs = n, error = %e,
+                    "re-synchronised with the plant; the learned estimate could not be carried over, configured initial values used"),
+            }
+        }
+        if let Some(trip) = guard_log {
+            tracing::error!(joint = trip.joint, theta = trip.theta, bound = trip.bound, "joint-limit guard tripped: torque ramps to zero");
+        }
         last_cmd_ns = Some(cmd_ns);
         tick += 1;
         slot += 1;
