@@ -335,6 +335,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut last_state = first;
     let mut last_tau = [0.0; rtarm_protocol::N_JOINTS];
     let mut guard_reported = false;
+    let mut next_fault_log: u64 = 0;
     let mut next_checkpoint = cfg.checkpoint.as_ref().map(|c| t0 + (c.interval_s * 1e9) as u64);
 
     // A detected fault that the loop survives: counted, recorded in telemetry
@@ -371,6 +372,13 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
             tel_seq += 1;
             let _ = tel_out.send(&tel);
+            // Logged too, at most once a second (a flood of bad messages must not
+            // become a flood of log lines); telemetry has every one.
+            let now = clock::now_ns();
+            if now >= next_fault_log {
+                tracing::warn!(fault = $code, state_seq = st.header.seq, faults, holding, "fault detected; safe command sent");
+                next_fault_log = now + 1_000_000_000;
+            }
         }};
     }
 
