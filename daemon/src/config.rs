@@ -75,7 +75,10 @@ pub enum Gamma0 {
     },
     /// A diagonal Gamma(t0) on psi = [J1, m2, h2, J2, m3, h3, J3, f1, f2, f3] in SI
     /// units (kg m^2, kg, kg m, kg m^2, kg, kg m, kg m^2, N m s, N m s, N m s), squared.
-    LinkDataDiagonal { diagonal: [f64; Q] },
+    LinkDataDiagonal {
+        #[serde(deserialize_with = "rtarm_model::exact::array")]
+        diagonal: [f64; Q],
+    },
 }
 
 fn default_null_information() -> f64 {
@@ -94,6 +97,7 @@ pub struct EstimatorConfig {
     /// The initial estimate in link-data coordinates before it is projected into the
     /// consistent set; all zeros is the paper's phi_hat(t0) = 0.
     #[serde(default)]
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub initial_link_data: [f64; Q],
     pub gamma0: Gamma0,
 }
@@ -142,11 +146,13 @@ impl EstimatorConfig {
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct TrajectoryConfig {
     /// v1, v2.
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub speed_m_s: [f64; 2],
     /// w1, w2.
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub omega_rad_s: [f64; 2],
     /// x_d(t0); absent: the end-effector position at the first tick (x_d(t0) = x(t0)).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "rtarm_model::exact::option_array")]
     pub start_m: Option<[f64; 2]>,
 }
 

@@ -81,8 +81,10 @@ const GUARD_MAX: [&str; N] = ["joint-guard.max-rad[0]", "joint-guard.max-rad[1]"
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct JointGuardConfig {
     /// Lower hard limit of each joint, rad.
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub min_rad: [f64; N],
     /// Upper hard limit of each joint, rad.
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub max_rad: [f64; N],
     /// Look-ahead of the predicted crossing theta_i + theta_dot_i * margin, s;
     /// 0 checks the measured position only.
@@ -137,10 +139,10 @@ impl JointGuardConfig {
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct SafetyConfig {
     /// Per-joint saturation |tau_i| <= max_i, N m.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
     pub torque_max_nm: Option<[f64; N]>,
     /// Per-joint rate limit |tau_i(k) - tau_i(k-1)| <= rate_i * T, N m/s.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
     pub torque_rate_max_nm_s: Option<[f64; N]>,
     /// The hard joint-limit guard.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -850,7 +850,6 @@ fn controller_link_lengths_of_wrong_length_are_refused() {
 }
 
 #[test]
-#[ignore = "BUG: 4 link lengths are accepted: extra array elements are silently dropped (serde/toml fixed-size arrays)"]
 fn controller_link_lengths_with_an_extra_element_are_refused() {
     Case::new()
         .replace("link-lengths-m = [0.4, 0.36, 0.32]", "link-lengths-m = [0.4, 0.36, 0.32, 7.0]")

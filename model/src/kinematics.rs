@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct ArmGeometry {
+    #[serde(deserialize_with = "crate::exact::array")]
     pub link_lengths_m: [f64; N],
 }
 

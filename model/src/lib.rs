@@ -13,6 +13,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod dynamics;
+pub mod exact;
 pub mod kinematics;
 pub mod params;
 pub mod subtask;

@@ -66,6 +66,7 @@ pub struct LinkData {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct LinkDataSet {
+    #[serde(deserialize_with = "crate::exact::array")]
     pub links: [LinkData; N],
 }
 

@@ -8,7 +8,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct JointLimits {
+    #[serde(deserialize_with = "crate::exact::array")]
     pub min_rad: [f64; N],
+    #[serde(deserialize_with = "crate::exact::array")]
     pub max_rad: [f64; N],
 }
 

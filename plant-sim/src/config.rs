@@ -11,8 +11,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct InitialState {
+    #[serde(deserialize_with = "rtarm_model::exact::array")]
     pub theta_rad: [f64; N],
-    #[serde(default)]
+    #[serde(default, deserialize_with = "rtarm_model::exact::array")]
     pub theta_dot_rad_s: [f64; N],
 }
 
@@ -75,7 +76,7 @@ pub struct WatchdogConfig {
     #[serde(default = "default_safe_torque")]
     pub safe_torque: SafeTorque,
     /// K_d of `braking`, N m s/rad per joint.
-    #[serde(default = "default_kd")]
+    #[serde(default = "default_kd", deserialize_with = "rtarm_model::exact::array")]
     pub braking_kd_nms: [f64; N],
 }
 

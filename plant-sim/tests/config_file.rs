@@ -579,7 +579,6 @@ fn initial_theta_of_two_elements_is_refused() {
 }
 
 #[test]
-#[ignore = "BUG: a 4-element theta-rad is accepted: extra array elements are silently dropped (serde/toml fixed-size arrays)"]
 fn initial_theta_of_four_elements_is_refused() {
     Case::new()
         .set(INITIAL, "theta-rad", "[0.5, 0.5, 3.3, 0.0]")
