@@ -333,7 +333,6 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let mut control_fault = None;
     let mut allocs_at_wake: Option<u64> = None;
     let mut last_state = first;
-    let mut last_tau = [0.0; rtarm_protocol::N_JOINTS];
     let mut guard_reported = false;
     let mut next_fault_log: u64 = 0;
     let mut next_checkpoint = cfg.checkpoint.as_ref().map(|c| t0 + (c.interval_s * 1e9) as u64);
@@ -543,7 +542,6 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         let cmd_ns = clock::now_ns();
         cmd.header.stamp_ns = cmd_ns;
         cmd_out.send(&cmd)?;
-        last_tau = cmd.tau;
 
         // 5. Telemetry.
         let compute_ns = cmd_ns.saturating_sub(arrival_ns);
@@ -625,7 +623,6 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             next_report = cmd_ns.max(next_report) + 1_000_000_000;
         }
     };
-    let _ = last_tau;
 
     // The last command is always the safe one, flagged as the controller's last.
     let final_state_seq = match end {
