@@ -145,7 +145,8 @@ fn telemetry(k: u64) -> Telemetry {
         fault_count: g.int() as u32,
         resyncs: g.int() as u32,
         shaping_flags: g.int() as u32,
-        _reserved: g.int() as u32,
+        param_revision: g.int() as u32,
+        gains: g.arr(),
     }
 }
 
@@ -184,8 +185,9 @@ fn bits(t: &Telemetry) -> Vec<u64> {
         t.fault_count as u64,
         t.resyncs as u64,
         t.shaping_flags as u64,
-        t._reserved as u64,
+        t.param_revision as u64,
     ]);
+    v.extend(t.gains.iter().map(|x| x.to_bits()));
     v
 }
 

@@ -12,9 +12,11 @@
 
 mod messages;
 mod names;
+mod params;
 
 pub use messages::*;
 pub use names::*;
+pub use params::*;
 
 /// Number of joints of the arm (the planar 3-joint arm of Section 7 of the paper).
 pub const N_JOINTS: usize = 3;
@@ -29,4 +31,4 @@ pub const N_PARAMS: usize = 9;
 /// meaning, a service name or a service setting changes; `tests/layout.rs` fails
 /// when a layout changes without a bump. A receiver rejects a message whose
 /// version differs from its own.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;

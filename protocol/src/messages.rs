@@ -218,5 +218,11 @@ pub struct Telemetry {
     pub resyncs: u32,
     /// Command-shaping bits of this tick (saturation, rate limit, joint guard).
     pub shaping_flags: u32,
-    pub _reserved: u32,
+    /// Accepted live parameter changes since start (the parameter service,
+    /// [`crate::ParamRequest`]); it steps on the first tick that runs with
+    /// the new gains.
+    pub param_revision: u32,
+    /// Control gains in effect this tick, indexed by [`crate::gain`]:
+    /// alpha, sigma1, sigma2, k_n, k_y, k_s.
+    pub gains: [f64; crate::N_GAINS],
 }

@@ -64,6 +64,12 @@ impl Instance {
     pub fn telemetry_service(&self) -> String {
         format!("rtarm/{}/controller/telemetry", self.0)
     }
+
+    /// Request-response: [`crate::ParamRequest`] / [`crate::ParamResponse`],
+    /// clients to the controller (read and change gains while running).
+    pub fn params_service(&self) -> String {
+        format!("rtarm/{}/controller/params", self.0)
+    }
 }
 
 impl std::fmt::Display for Instance {
@@ -114,4 +120,22 @@ pub mod event_service {
     pub const MAX_NOTIFIERS: usize = 2;
     pub const MAX_LISTENERS: usize = 4;
     pub const MAX_NODES: usize = 8;
+}
+
+/// Settings of the parameter service (request-response). The controller is the
+/// one server and answers one request per tick; a client has at most two
+/// requests in flight and waits for its answer (no fire-and-forget), and no
+/// request or response is ever dropped by overflow: a full queue is refused to
+/// the client, which sees an error instead of silence.
+pub mod param_service {
+    pub const MAX_SERVERS: usize = 1;
+    pub const MAX_CLIENTS: usize = 4;
+    pub const MAX_NODES: usize = 8;
+    pub const MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 2;
+    pub const MAX_LOANED_REQUESTS: usize = 2;
+    pub const MAX_RESPONSE_BUFFER_SIZE: usize = 2;
+    pub const MAX_BORROWED_RESPONSES_PER_PENDING_RESPONSE: usize = 2;
+    pub const SAFE_OVERFLOW_FOR_REQUESTS: bool = false;
+    pub const SAFE_OVERFLOW_FOR_RESPONSES: bool = false;
+    pub const FIRE_AND_FORGET_REQUESTS: bool = false;
 }

@@ -6,7 +6,7 @@ use rtarm_protocol::*;
 use std::mem::{align_of, offset_of, size_of};
 
 /// The version the table below describes.
-const PINNED_VERSION: u32 = 2;
+const PINNED_VERSION: u32 = 3;
 
 fn check(name: &str, size: usize, expected_size: usize, fields: &[(&str, usize, usize)]) {
     let mut wrong = Vec::new();
@@ -88,7 +88,7 @@ fn telemetry_layout_is_pinned() {
     check(
         "Telemetry",
         size_of::<Telemetry>(),
-        424,
+        472,
         &[
             ("header", offset_of!(Telemetry, header), 0),
             ("state_seq", offset_of!(Telemetry, state_seq), 24),
@@ -123,7 +123,45 @@ fn telemetry_layout_is_pinned() {
             ("fault_count", offset_of!(Telemetry, fault_count), 408),
             ("resyncs", offset_of!(Telemetry, resyncs), 412),
             ("shaping_flags", offset_of!(Telemetry, shaping_flags), 416),
-            ("_reserved", offset_of!(Telemetry, _reserved), 420),
+            ("param_revision", offset_of!(Telemetry, param_revision), 420),
+            ("gains", offset_of!(Telemetry, gains), 424),
+        ],
+    );
+}
+
+#[test]
+fn param_request_layout_is_pinned() {
+    check(
+        "ParamRequest",
+        size_of::<ParamRequest>(),
+        80,
+        &[
+            ("header", offset_of!(ParamRequest, header), 0),
+            ("op", offset_of!(ParamRequest, op), 24),
+            ("set_mask", offset_of!(ParamRequest, set_mask), 28),
+            ("gains", offset_of!(ParamRequest, gains), 32),
+        ],
+    );
+}
+
+#[test]
+fn param_response_layout_is_pinned() {
+    check(
+        "ParamResponse",
+        size_of::<ParamResponse>(),
+        328,
+        &[
+            ("header", offset_of!(ParamResponse, header), 0),
+            ("request_seq", offset_of!(ParamResponse, request_seq), 24),
+            ("status", offset_of!(ParamResponse, status), 32),
+            ("field", offset_of!(ParamResponse, field), 36),
+            ("revision", offset_of!(ParamResponse, revision), 40),
+            ("_reserved", offset_of!(ParamResponse, _reserved), 44),
+            ("effective_tick", offset_of!(ParamResponse, effective_tick), 48),
+            ("gains", offset_of!(ParamResponse, gains), 56),
+            ("min", offset_of!(ParamResponse, min), 104),
+            ("max", offset_of!(ParamResponse, max), 152),
+            ("reason", offset_of!(ParamResponse, reason), 200),
         ],
     );
 }
@@ -133,6 +171,8 @@ fn messages_are_eight_byte_aligned_with_no_tail_padding() {
     assert_eq!(align_of::<JointState>(), 8);
     assert_eq!(align_of::<TorqueCommand>(), 8);
     assert_eq!(align_of::<Telemetry>(), 8);
+    assert_eq!(align_of::<ParamRequest>(), 8);
+    assert_eq!(align_of::<ParamResponse>(), 8);
 }
 
 #[test]
