@@ -170,6 +170,14 @@ impl Controller {
         &self.cfg
     }
 
+    /// Changes the gains from the next step on (live parameter changes,
+    /// `crate::params`). alpha must not change: it is the pole of the filter
+    /// states (Eq. 32, controller-notes 2); the caller refuses such a change.
+    pub fn set_gains(&mut self, gains: crate::config::Gains) {
+        debug_assert_eq!(gains.alpha.to_bits(), self.cfg.gains.alpha.to_bits(), "alpha is not live");
+        self.cfg.gains = gains;
+    }
+
     /// Current estimate phi_hat = L psi_hat.
     pub fn phi_hat(&self) -> VecP {
         self.map.phi(&self.psi_hat)

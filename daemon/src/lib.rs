@@ -9,6 +9,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod controller;
+pub mod params;
 pub mod projection;
 pub mod runtime;
 pub mod safety;

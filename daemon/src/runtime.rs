@@ -42,6 +42,10 @@ pub struct DaemonConfig {
     /// Checkpointing of phi_hat and Gamma (absent: no checkpoint).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint: Option<crate::checkpoint::CheckpointConfig>,
+    /// The parameter service: live changes of the gains within bounds
+    /// (absent: enabled, default bounds; see [`crate::params`]).
+    #[serde(default)]
+    pub live_params: crate::params::LiveParamsConfig,
     /// Fault injection for tests of the timing machinery. Never set in production.
     #[serde(default, skip_serializing_if = "TestHooks::is_off")]
     pub test_hooks: TestHooks,
@@ -81,6 +85,8 @@ pub enum DaemonConfigError {
     Safety { path: String, source: crate::safety::SafetyConfigError },
     #[error("daemon config {path}: {source}")]
     Checkpoint { path: String, source: crate::checkpoint::CheckpointConfigError },
+    #[error("daemon config {path}: {source}")]
+    LiveParams { path: String, source: crate::params::LiveParamsConfigError },
 }
 
 impl DaemonConfig {
@@ -98,6 +104,7 @@ impl DaemonConfig {
             ValidateError::Ipc(source) => DaemonConfigError::Ipc { path: path(), source },
             ValidateError::Safety(source) => DaemonConfigError::Safety { path: path(), source },
             ValidateError::Checkpoint(source) => DaemonConfigError::Checkpoint { path: path(), source },
+            ValidateError::LiveParams(source) => DaemonConfigError::LiveParams { path: path(), source },
         })?;
         Ok(cfg)
     }
@@ -112,6 +119,7 @@ impl DaemonConfig {
         if let Some(c) = &self.checkpoint {
             c.validate().map_err(ValidateError::Checkpoint)?;
         }
+        self.live_params.validate(&self.controller.gains).map_err(ValidateError::LiveParams)?;
         if self.test_hooks.late_by_us > 10_000_000 {
             return Err(ValidateError::Ipc(rtarm_ipc::IpcConfigError::OutOfRange {
                 field: "test-hooks.late-by-us",
@@ -128,6 +136,7 @@ enum ValidateError {
     Ipc(rtarm_ipc::IpcConfigError),
     Safety(crate::safety::SafetyConfigError),
     Checkpoint(crate::checkpoint::CheckpointConfigError),
+    LiveParams(crate::params::LiveParamsConfigError),
 }
 
 /// How the loop ended.
@@ -255,6 +264,14 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let telemetry_backpressure =
         if t.pacing == Pacing::Fast { BackpressureStrategy::RetryUntilDelivered } else { BackpressureStrategy::DiscardData };
     let tel_out = Outbox::<Telemetry>::open(&node, &instance.telemetry_service(), None, PubSubSettings::TELEMETRY, telemetry_backpressure)?;
+    // The controller's config as it runs: the gains change with accepted live
+    // changes, and a re-sync builds the fresh control law from this copy.
+    let mut live_cfg = cfg.controller;
+    let mut param_service = if cfg.live_params.enabled {
+        Some(crate::params::ParamService::open(&node, &instance.params_service(), id, cfg.live_params, cfg.controller.gains)?)
+    } else {
+        None
+    };
     let mut controller = Controller::new(cfg.controller)?;
     let mut shaper = crate::safety::CommandShaper::new(&cfg.safety, period_s)
         .map_err(|e| DaemonError::Ipc(rtarm_ipc::IpcError::Setup { what: "use the safety config".into(), detail: e.to_string() }))?;
@@ -366,6 +383,8 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 state_status: st.status,
                 fault_count: faults,
                 resyncs,
+                param_revision: param_service.as_ref().map_or(0, |p| p.revision()),
+                gains: crate::params::gains_array(&live_cfg.gains),
                 ..Telemetry::default()
             };
             tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());
@@ -485,7 +504,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             // Re-sync after a hold, a plant restart (new session) or a gap: a fresh
             // control law (filters and trajectory anchored at this state), the
             // learned estimate carried over.
-            let mut fresh = match Controller::new(cfg.controller) {
+            let mut fresh = match Controller::new(live_cfg) {
                 Ok(c) => c,
                 Err(_) => break DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, detail: 0, state_seq: h.seq },
             };
@@ -567,6 +586,8 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         tel.state_status = state.status;
         tel.fault_count = faults;
         tel.resyncs = resyncs;
+        tel.param_revision = param_service.as_ref().map_or(0, |p| p.revision());
+        tel.gains = crate::params::gains_array(&live_cfg.gains);
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
         }
@@ -592,6 +613,26 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
         if let Some(trip) = guard_log {
             tracing::error!(joint = trip.joint, theta = trip.theta, bound = trip.bound, "joint-limit guard tripped: torque ramps to zero");
+        }
+        // Parameter service: at most one request per tick, answered after the
+        // tick's command and telemetry are out; a change applies from the next tick.
+        if let Some(ps) = param_service.as_mut() {
+            let mut gains = live_cfg.gains;
+            match ps.poll(&mut gains, tick + 1) {
+                crate::params::Polled::Nothing | crate::params::Polled::Read => {}
+                crate::params::Polled::Changed { from, to, revision } => {
+                    live_cfg.gains = gains;
+                    controller.set_gains(gains);
+                    tracing::info!(revision, from = ?from, to = ?to, from_tick = tick + 1, "gains changed by a live request");
+                }
+                crate::params::Polled::Refused { status, field, reason } => {
+                    let end = reason.iter().position(|&b| b == 0).unwrap_or(reason.len());
+                    tracing::warn!(status, field, reason = %String::from_utf8_lossy(&reason[..end]), "live parameter request refused");
+                }
+                crate::params::Polled::Failed => {
+                    tracing::warn!("parameter service: a request could not be read or answered");
+                }
+            }
         }
         last_cmd_ns = Some(cmd_ns);
         tick += 1;
@@ -658,6 +699,8 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             state_status: s.status,
             fault_count: faults,
             resyncs,
+            param_revision: param_service.as_ref().map_or(0, |p| p.revision()),
+            gains: crate::params::gains_array(&live_cfg.gains),
             ..Telemetry::default()
         };
         tel.phi_hat.copy_from_slice(controller.phi_hat().as_slice());

@@ -82,6 +82,7 @@ pub fn daemon_config(s: &Scenario, o: &IpcRunOptions) -> DaemonConfig {
         realtime: o.daemon_rt,
         safety: Default::default(),
         checkpoint: None,
+        live_params: Default::default(),
         test_hooks: Default::default(),
         controller: s.controller,
     }
