@@ -1,0 +1,111 @@
+//! Live parameter changes on the running daemon (real processes, timer pacing):
+//! a change within bounds takes effect on exactly the tick the response names,
+//! a change outside is refused with its reason and changes nothing, and every
+//! telemetry message records the gains in effect and the revision.
+
+use rtarm_daemon::params::{gains_array, ParamClient};
+use rtarm_daemon::{Controller, Gains};
+use rtarm_ipc::Pacing;
+use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_protocol::{gain, param_status, Instance, ParamResponse};
+use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain};
+use std::time::{Duration, Instant};
+
+struct Answers {
+    get0: ParamResponse,
+    accepted: ParamResponse,
+    too_big: ParamResponse,
+    alpha: ParamResponse,
+    get1: ParamResponse,
+}
+
+fn client(d: &Domain) -> Answers {
+    let node = rtarm_ipc::open_node(&d.ipc(), "test-param-client").unwrap();
+    let instance = Instance::new(&d.instance).unwrap();
+    let mut c = ParamClient::open(&node, &instance).unwrap();
+    let t0 = Instant::now();
+    while c.servers() == 0 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the daemon's parameter server did not appear");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Let the loop run a while with the configured gains first.
+    std::thread::sleep(Duration::from_millis(500));
+    let t = Duration::from_secs(2);
+    let get0 = c.get(t).unwrap();
+    let accepted = c.set(&[(gain::K_S, 0.5), (gain::SIGMA1, 5.0)], t).unwrap();
+    let too_big = c.set(&[(gain::K_S, 50.0)], t).unwrap();
+    let alpha = c.set(&[(gain::ALPHA, 2.0)], t).unwrap();
+    let get1 = c.get(t).unwrap();
+    Answers { get0, accepted, too_big, alpha, get1 }
+}
+
+#[test]
+fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_refused() {
+    let d = Domain::new("live_params");
+    let o = ipc_options(&d, Pacing::Timer);
+    let s = paper_scenario(Some(3.999));
+    let dc = daemon_config(&s, &o);
+    let pc = plant_config(&s, &o);
+    let answers = std::thread::scope(|scope| {
+        let h = scope.spawn(|| client(&d));
+        // The client's node is gone long before the run ends (about 1 s vs 4 s),
+        // so record_run's residue check sees the whole domain.
+        let r = record_run(&d, &dc, &pc, &[]);
+        let a = h.join().expect("client thread");
+        (r, a)
+    });
+    let (r, a) = answers;
+    assert!(r.daemon.success() && r.plant.success(), "daemon {}:\n{}", r.daemon, r.daemon_log);
+    assert_eq!(r.frames.len(), 4000);
+
+    let paper = gains_array(&Gains::PAPER);
+    assert_eq!(a.get0.status, param_status::ACCEPTED);
+    assert_eq!(a.get0.gains, paper);
+    assert_eq!(a.get0.revision, 0);
+
+    let want = Gains { k_s: 0.5, sigma1: 5.0, ..Gains::PAPER };
+    assert_eq!(a.accepted.status, param_status::ACCEPTED, "{}", a.accepted.reason_str());
+    assert_eq!(a.accepted.gains, gains_array(&want));
+    assert_eq!(a.accepted.revision, 1);
+    let from = a.accepted.effective_tick as usize;
+    assert!(from > 100 && from < 3000, "change effective from tick {from}");
+
+    assert_eq!(a.too_big.status, param_status::REJECTED);
+    assert_eq!(a.too_big.field, gain::K_S as u32);
+    assert_eq!(a.too_big.reason_str(), "k-s = 50 is out of range: must lie in [0, 20] (live-params.k-s)");
+    assert_eq!(a.too_big.gains, gains_array(&want), "a refused request changes nothing");
+    assert_eq!(a.too_big.revision, 1);
+    assert_eq!(a.alpha.status, param_status::REJECTED);
+    assert_eq!(a.alpha.field, gain::ALPHA as u32);
+    assert_eq!(a.get1.gains, gains_array(&want));
+    assert_eq!(a.get1.revision, 1);
+    assert!(r.daemon_log.contains("live parameter request refused"), "refusals are logged:\n{}", r.daemon_log);
+    assert!(r.daemon_log.contains("gains changed by a live request"), "{}", r.daemon_log);
+
+    // Telemetry records the gains of every tick and steps exactly at `from`.
+    for (k, f) in r.frames.iter().enumerate() {
+        let (g, rev) = if k < from { (paper, 0) } else { (gains_array(&want), 1) };
+        assert_eq!(f.gains, g, "gains recorded at tick {k}");
+        assert_eq!(f.param_revision, rev, "revision at tick {k}");
+    }
+
+    // And the torques are the control law's with the gains switched at `from`:
+    // replaying the recorded states through a fresh controller reproduces
+    // every published torque bit for bit.
+    let mut c = Controller::new(s.controller).unwrap();
+    let period = s.controller.period_s();
+    for (k, f) in r.frames.iter().enumerate() {
+        if k == from {
+            c.set_gains(want);
+        }
+        let st = rtarm_daemon::ArmState {
+            theta: f.theta.into(),
+            theta_dot: f.theta_dot.into(),
+            x: f.x.into(),
+            x_dot: f.x_dot.into(),
+        };
+        let out = c.step(f.state_seq as f64 * period, &st).unwrap();
+        let tau: [f64; 3] = out.tau.into();
+        assert_eq!(tau.map(f64::to_bits), f.tau.map(f64::to_bits), "torque at tick {k}");
+    }
+}
