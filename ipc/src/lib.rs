@@ -12,6 +12,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod logging;
+pub mod notify;
 pub mod ports;
 pub mod rt;
 pub mod shutdown;
