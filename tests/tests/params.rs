@@ -109,3 +109,57 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
         assert_eq!(tau.map(f64::to_bits), f.tau.map(f64::to_bits), "torque at tick {k}");
     }
 }
+
+fn rtarm_param(d: &Domain, args: &[&str]) -> std::process::Output {
+    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().unwrap();
+    let rtarm = daemon_bin.with_file_name("rtarm");
+    std::process::Command::new(&rtarm)
+        .arg("param")
+        .args(args)
+        .args(["--instance", &d.instance, "--iceoryx2-prefix", &d.prefix])
+        .arg("--iceoryx2-root")
+        .arg(d.root.path())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", rtarm.display()))
+}
+
+#[test]
+fn rtarm_param_command_reads_changes_and_reports_refusals() {
+    let d = Domain::new("param_cli");
+    let o = ipc_options(&d, Pacing::Timer);
+    let s = paper_scenario(Some(2.999));
+    let dc = daemon_config(&s, &o);
+    let pc = plant_config(&s, &o);
+    let (r, outs) = std::thread::scope(|scope| {
+        let h = scope.spawn(|| {
+            // `rtarm param` waits (up to --timeout-ms) for the controller's server.
+            let get = rtarm_param(&d, &["get", "--timeout-ms", "10000"]);
+            let set = rtarm_param(&d, &["set", "k-s=1.25"]);
+            let refused = rtarm_param(&d, &["set", "k-s=99"]);
+            let unknown = rtarm_param(&d, &["set", "k-p=3"]);
+            [get, set, refused, unknown]
+        });
+        let r = record_run(&d, &dc, &pc, &[]);
+        (r, h.join().unwrap())
+    });
+    assert!(r.daemon.success(), "{}", r.daemon_log);
+    let text = |o: &std::process::Output| (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned());
+    let [get, set, refused, unknown] = &outs;
+    assert!(get.status.success(), "{:?}", text(get));
+    assert!(text(get).0.contains("revision 0"), "{}", text(get).0);
+    assert!(text(get).0.lines().any(|l| l.split_whitespace().take(2).eq(["k-s", "2"])), "{}", text(get).0);
+    assert!(set.status.success(), "{:?}", text(set));
+    assert!(text(set).0.lines().any(|l| l.split_whitespace().take(2).eq(["k-s", "1.25"])), "{}", text(set).0);
+    assert_eq!(refused.status.code(), Some(1), "{:?}", text(refused));
+    assert!(
+        text(refused).1.contains("k-s = 99 is out of range: must lie in [0, 20] (live-params.k-s)"),
+        "{}",
+        text(refused).1
+    );
+    assert_eq!(unknown.status.code(), Some(1));
+    assert!(text(unknown).1.contains("\"k-p\" is not a gain"), "{}", text(unknown).1);
+    // The accepted change is in the telemetry from some tick on, and the refused one nowhere.
+    let changed = r.frames.iter().position(|f| f.gains[gain::K_S] == 1.25).expect("change recorded");
+    assert!(r.frames[changed..].iter().all(|f| f.gains[gain::K_S] == 1.25 && f.param_revision == 1));
+    assert!(r.frames[..changed].iter().all(|f| f.gains[gain::K_S] == 2.0 && f.param_revision == 0));
+}
