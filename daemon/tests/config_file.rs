@@ -96,6 +96,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 const BASE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/config/daemon.toml");
+const DEPLOYED_ICEORYX2: &str = "/etc/rtarm/iceoryx2.toml";
+const SHIPPED_ICEORYX2: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/iceoryx2/iceoryx2.toml");
 
 /// The example daemon config in a fresh directory, with a private iceoryx2
 /// domain (root under the directory, a unique prefix and instance) and a
@@ -131,7 +133,11 @@ impl Case {
         let text = replace_once(&text, "startup-timeout-ms = 10000\n", "startup-timeout-ms = 200\n");
         // Valid on any machine (the example pins to CPU 1).
         let text = replace_once(&text, "cpu = 1\n", "cpu = 0\n");
-        Case { dir, prefix, text }
+        // The installed iceoryx2 config is the repository's (its root and prefix overridden
+        // above); the deployed checkpoint directory does not exist here, and the [checkpoint]
+        // tests bring their own section.
+        let text = replace_once(&text, &format!("iceoryx2-config = \"{DEPLOYED_ICEORYX2}\"\n"), &format!("iceoryx2-config = \"{SHIPPED_ICEORYX2}\"\n"));
+        Case { dir, prefix, text }.drop_section("[checkpoint]")
     }
 
     fn dir(&self) -> &Path {
@@ -345,7 +351,47 @@ fn ipc_iceoryx2_prefix_of_33_characters_is_refused() {
 fn ipc_unknown_key_is_refused() {
     Case::new()
         .after("[ipc]", "bogus = 1")
-        .malformed(&["bogus = 1", "unknown field `bogus`, expected one of `instance`, `iceoryx2-root`, `iceoryx2-prefix`"]);
+        .malformed(&["bogus = 1", "unknown field `bogus`, expected one of `instance`, `iceoryx2-root`, `iceoryx2-prefix`, `iceoryx2-config`"]);
+}
+
+#[test]
+fn ipc_iceoryx2_config_relative_is_refused() {
+    Case::new()
+        .set("[ipc]", "iceoryx2-config", "\"deploy/iceoryx2/iceoryx2.toml\"")
+        .rejects("ipc.iceoryx2-config = \"deploy/iceoryx2/iceoryx2.toml\" is invalid: it must be an absolute path (valid UTF-8)");
+}
+
+#[test]
+fn ipc_iceoryx2_config_missing_is_refused() {
+    let c = Case::new();
+    let p = c.dir().join("no-such-iceoryx2.toml").display().to_string();
+    c.set("[ipc]", "iceoryx2-config", &format!("\"{p}\""))
+        .rejects(&format!("ipc.iceoryx2-config = \"{p}\" is invalid: cannot read it: No such file or directory (os error 2)"));
+}
+
+#[test]
+fn ipc_iceoryx2_config_with_an_unknown_key_is_refused() {
+    let c = Case::new();
+    let p = c.dir().join("iceoryx2.toml");
+    let shipped = std::fs::read_to_string(SHIPPED_ICEORYX2).unwrap();
+    std::fs::write(&p, replace_once(&shipped, "[global.node]\n", "[global.node]\ndirectry = \"nodes\"\n")).unwrap();
+    let p = p.display().to_string();
+    c.set("[ipc]", "iceoryx2-config", &format!("\"{p}\"")).rejects(&format!(
+        "ipc.iceoryx2-config = \"{p}\" is invalid: unknown key `global.node.directry` (not an iceoryx2 0.10 setting)"
+    ));
+}
+
+#[test]
+fn ipc_iceoryx2_config_that_is_not_toml_is_refused() {
+    let c = Case::new();
+    let p = c.dir().join("iceoryx2.toml");
+    std::fs::write(&p, "[global\n").unwrap();
+    let p = p.display().to_string();
+    let (path, stderr) = c.set("[ipc]", "iceoryx2-config", &format!("\"{p}\"")).run();
+    let want = format!(
+        "rtarm-daemon: error: daemon config {path}: ipc.iceoryx2-config = \"{p}\" is invalid: not an iceoryx2 0.10 config: TOML parse error at line 1"
+    );
+    assert!(stderr.contains(&want), "expected {want:?} in:\n{stderr}");
 }
 
 #[test]

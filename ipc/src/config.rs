@@ -14,12 +14,20 @@ pub enum IpcConfigError {
     Root { value: String },
     #[error("ipc.iceoryx2-prefix = {value:?} is invalid: it must be 1-32 characters of [A-Za-z0-9_-]")]
     Prefix { value: String },
+    #[error("ipc.iceoryx2-config = {value:?} is invalid: {problem}")]
+    Iceoryx2Config { value: String, problem: String },
     #[error("{field} = {value} is out of range: {bound}")]
     OutOfRange { field: &'static str, value: u64, bound: &'static str },
 }
 
 /// `[ipc]`: which robot (instance prefix) and which iceoryx2 domain (root path
 /// and file prefix). Two processes talk only if all three agree.
+///
+/// The iceoryx2 configuration is iceoryx2's defaults, or the file
+/// `iceoryx2-config` when given (the one a C or Python driver loads too); then
+/// `iceoryx2-root` and `iceoryx2-prefix`, when given, override its root path and
+/// prefix. iceoryx2's own search (`config/iceoryx2.toml` in the working
+/// directory, the user's and `/etc/iceoryx2/`) is never used.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct IpcConfig {
@@ -32,6 +40,10 @@ pub struct IpcConfig {
     /// iceoryx2 file-name prefix of everything it creates, in `/dev/shm` too. Default: iceoryx2's, `iox2_`.
     #[serde(default)]
     pub iceoryx2_prefix: Option<String>,
+    /// iceoryx2 config file (TOML, iceoryx2 0.10's format, absolute path), e.g.
+    /// `/etc/rtarm/iceoryx2.toml`. Absent: iceoryx2's built-in defaults.
+    #[serde(default)]
+    pub iceoryx2_config: Option<PathBuf>,
 }
 
 fn default_instance() -> String {
@@ -40,7 +52,7 @@ fn default_instance() -> String {
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        Self { instance: default_instance(), iceoryx2_root: None, iceoryx2_prefix: None }
+        Self { instance: default_instance(), iceoryx2_root: None, iceoryx2_prefix: None, iceoryx2_config: None }
     }
 }
 
@@ -61,8 +73,49 @@ impl IpcConfig {
                 return Err(IpcConfigError::Prefix { value: prefix.clone() });
             }
         }
+        if let Some(path) = &self.iceoryx2_config {
+            load_iceoryx2_config(path)?;
+        }
         Ok(instance)
     }
+}
+
+/// Loads an iceoryx2 0.10 config file: an absolute path to a readable TOML file
+/// whose every key is one of iceoryx2's (iceoryx2 itself ignores unknown keys;
+/// a misspelt one would silently leave a default in place). Keys left out take
+/// iceoryx2's defaults, as with iceoryx2's `Config::from_file`. Errors name
+/// `ipc.iceoryx2-config`, the path and the problem.
+pub fn load_iceoryx2_config(path: &std::path::Path) -> Result<iceoryx2::config::Config, IpcConfigError> {
+    let bad = |problem: String| IpcConfigError::Iceoryx2Config { value: path.to_string_lossy().into_owned(), problem };
+    if !path.is_absolute() || path.to_str().is_none() {
+        return Err(bad("it must be an absolute path (valid UTF-8)".into()));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| bad(format!("cannot read it: {e}")))?;
+    let config: iceoryx2::config::Config =
+        toml::from_str(&text).map_err(|e| bad(format!("not an iceoryx2 0.10 config: {}", e.to_string().trim_end())))?;
+    let given: toml::Table = toml::from_str(&text).map_err(|e| bad(format!("not TOML: {e}")))?;
+    let known = toml::Table::try_from(&config).map_err(|e| bad(format!("cannot re-serialise it: {e}")))?;
+    if let Some(key) = unknown_key(&given, &known, "") {
+        return Err(bad(format!("unknown key `{key}` (not an iceoryx2 0.10 setting)")));
+    }
+    Ok(config)
+}
+
+/// The first key of `given` (dotted path) that `known` does not have.
+fn unknown_key(given: &toml::Table, known: &toml::Table, at: &str) -> Option<String> {
+    for (k, v) in given {
+        let path = if at.is_empty() { k.clone() } else { format!("{at}.{k}") };
+        match (v, known.get(k)) {
+            (_, None) => return Some(path),
+            (toml::Value::Table(g), Some(toml::Value::Table(n))) => {
+                if let Some(p) = unknown_key(g, n, &path) {
+                    return Some(p);
+                }
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 /// Who is the clock of the lockstep loop.
@@ -195,6 +248,49 @@ mod tests {
         assert!(c.validate().unwrap_err().to_string().contains("ipc.iceoryx2-root = \"relative\""));
         let c = IpcConfig { instance: "a b".into(), ..IpcConfig::default() };
         assert!(c.validate().unwrap_err().to_string().starts_with("ipc.instance"));
+    }
+
+    fn iceoryx2_config_error(text: Option<&str>, name: &str) -> (String, String) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(name);
+        if let Some(t) = text {
+            std::fs::write(&path, t).unwrap();
+        }
+        let c = IpcConfig { iceoryx2_config: Some(path.clone()), ..IpcConfig::default() };
+        (path.display().to_string(), c.validate().unwrap_err().to_string())
+    }
+
+    #[test]
+    fn iceoryx2_config_problems_are_named() {
+        let c = IpcConfig { iceoryx2_config: Some("etc/iceoryx2.toml".into()), ..IpcConfig::default() };
+        assert_eq!(
+            c.validate().unwrap_err().to_string(),
+            "ipc.iceoryx2-config = \"etc/iceoryx2.toml\" is invalid: it must be an absolute path (valid UTF-8)"
+        );
+        let (p, e) = iceoryx2_config_error(None, "missing.toml");
+        assert_eq!(e, format!("ipc.iceoryx2-config = {p:?} is invalid: cannot read it: No such file or directory (os error 2)"));
+        let (p, e) = iceoryx2_config_error(Some("[global\n"), "broken.toml");
+        assert!(e.starts_with(&format!("ipc.iceoryx2-config = {p:?} is invalid: not an iceoryx2 0.10 config: TOML parse error")), "{e}");
+        let (p, e) = iceoryx2_config_error(Some("[global]\nprefix = 7\n"), "type.toml");
+        assert!(e.starts_with(&format!("ipc.iceoryx2-config = {p:?} is invalid: not an iceoryx2 0.10 config:")), "{e}");
+        assert!(e.contains("prefix"), "{e}");
+        let (p, e) = iceoryx2_config_error(Some("[global.node]\ndirectry = \"nodes\"\n"), "typo.toml");
+        assert_eq!(e, format!("ipc.iceoryx2-config = {p:?} is invalid: unknown key `global.node.directry` (not an iceoryx2 0.10 setting)"));
+        let (p, e) = iceoryx2_config_error(Some("[bogus]\nx = 1\n"), "section.toml");
+        assert_eq!(e, format!("ipc.iceoryx2-config = {p:?} is invalid: unknown key `bogus` (not an iceoryx2 0.10 setting)"));
+    }
+
+    #[test]
+    fn a_partial_iceoryx2_config_takes_iceoryx2s_defaults_for_the_rest() {
+        use iceoryx2::prelude::SemanticString;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("partial.toml");
+        std::fs::write(&path, "[global]\nprefix = \"part_\"\n[defaults.event]\nmax-listeners = 3\n").unwrap();
+        let c = load_iceoryx2_config(&path).unwrap();
+        let mut want = iceoryx2::config::Config::default();
+        want.global.prefix = iceoryx2::prelude::FileName::new(b"part_").unwrap();
+        want.defaults.event.max_listeners = 3;
+        assert_eq!(c, want);
     }
 
     #[test]

@@ -31,6 +31,8 @@ pub enum IpcError {
     Notify(NotifierNotifyError),
     #[error("iceoryx2: event wait failed")]
     Wait,
+    #[error(transparent)]
+    Config(#[from] crate::config::IpcConfigError),
 }
 
 fn setup<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
@@ -38,10 +40,14 @@ fn setup<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::Setup { what, detail: format!("{e:?}") }
 }
 
-/// The iceoryx2 configuration of `cfg`: iceoryx2's defaults with our root path
-/// and prefix. No config file is searched for.
+/// The iceoryx2 configuration of `cfg`: the file `iceoryx2-config` if given,
+/// else iceoryx2's defaults; then our root path and prefix, if given. No config
+/// file is searched for.
 pub fn iceoryx2_config(cfg: &IpcConfig) -> Result<Config, IpcError> {
-    let mut config = Config::default();
+    let mut config = match &cfg.iceoryx2_config {
+        Some(path) => crate::config::load_iceoryx2_config(path)?,
+        None => Config::default(),
+    };
     if let Some(root) = &cfg.iceoryx2_root {
         let mut s = root.to_string_lossy().into_owned();
         if !s.ends_with('/') {

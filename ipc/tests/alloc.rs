@@ -43,7 +43,7 @@ fn count<R>(n: u64, mut f: impl FnMut(u64) -> R) -> (f64, f64) {
 fn allocations_per_ipc_operation() {
     let root = tempfile::tempdir().unwrap();
     let prefix = format!("rtalloc{}_", std::process::id());
-    let cfg = IpcConfig { instance: "alloc".into(), iceoryx2_root: Some(root.path().into()), iceoryx2_prefix: Some(prefix) };
+    let cfg = IpcConfig { instance: "alloc".into(), iceoryx2_root: Some(root.path().into()), iceoryx2_prefix: Some(prefix), iceoryx2_config: None };
     let inst = Instance::new("alloc").unwrap();
     let node = open_node(&cfg, "n").unwrap();
     let out = Outbox::<TorqueCommand>::open(&node, &inst.command_service(), Some(&inst.command_event()), PubSubSettings::LOCKSTEP, BackpressureStrategy::DiscardData).unwrap();

@@ -12,6 +12,7 @@ fn domain(tag: &str) -> (tempfile::TempDir, IpcConfig, String) {
         instance: format!("ports-{tag}"),
         iceoryx2_root: Some(root.path().to_path_buf()),
         iceoryx2_prefix: Some(prefix.clone()),
+        iceoryx2_config: None,
     };
     (root, cfg, prefix)
 }

@@ -249,6 +249,7 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
         instance: args.instance.clone(),
         iceoryx2_root: args.iceoryx2_root.clone(),
         iceoryx2_prefix: args.iceoryx2_prefix.clone(),
+        iceoryx2_config: None,
     };
     ipc.validate()?;
     let binaries = if args.in_process { None } else { Some(locate_binaries()?) };

@@ -642,6 +642,7 @@ impl Bench {
             instance: format!("jitter-{tag}").replace('_', "-"),
             iceoryx2_root: Some(root.path().to_path_buf()),
             iceoryx2_prefix: Some(format!("jit{tag}_")),
+            iceoryx2_config: None,
         };
         let opts = IpcRunOptions {
             pacing: Pacing::Timer,

@@ -12,6 +12,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 const PLANT: &str = env!("CARGO_BIN_EXE_rtarm-plant-sim");
 const BASE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/config/plant-sim.toml");
+const DEPLOYED_ICEORYX2: &str = "/etc/rtarm/iceoryx2.toml";
+const SHIPPED_ICEORYX2: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/iceoryx2/iceoryx2.toml");
 
 /// The example plant config in a fresh directory, with a private iceoryx2
 /// domain (root under the directory, a unique prefix and instance) and a
@@ -45,6 +47,8 @@ impl Case {
             &format!("instance = \"pcf{tag}\"\niceoryx2-root = \"{}\"\niceoryx2-prefix = \"{prefix}\"\n", root.display()),
         );
         let text = replace_once(&text, "startup-timeout-ms = 10000\n", "startup-timeout-ms = 200\n");
+        // The installed iceoryx2 config is the repository's (its root and prefix overridden above).
+        let text = replace_once(&text, &format!("iceoryx2-config = \"{DEPLOYED_ICEORYX2}\"\n"), &format!("iceoryx2-config = \"{SHIPPED_ICEORYX2}\"\n"));
         Case { dir, prefix, text }
     }
 
@@ -290,7 +294,22 @@ fn ipc_iceoryx2_prefix_of_33_characters_is_refused() {
 fn ipc_unknown_key_is_refused() {
     Case::new()
         .after("[ipc]", "bogus = 1")
-        .malformed(&["bogus = 1", "unknown field `bogus`, expected one of `instance`, `iceoryx2-root`, `iceoryx2-prefix`"]);
+        .malformed(&["bogus = 1", "unknown field `bogus`, expected one of `instance`, `iceoryx2-root`, `iceoryx2-prefix`, `iceoryx2-config`"]);
+}
+
+#[test]
+fn ipc_iceoryx2_config_missing_is_refused() {
+    let c = Case::new();
+    let p = c.dir().join("no-such-iceoryx2.toml").display().to_string();
+    c.set("[ipc]", "iceoryx2-config", &format!("\"{p}\""))
+        .rejects(&format!("ipc.iceoryx2-config = \"{p}\" is invalid: cannot read it: No such file or directory (os error 2)"));
+}
+
+#[test]
+fn ipc_iceoryx2_config_relative_is_refused() {
+    Case::new()
+        .set("[ipc]", "iceoryx2-config", "\"iceoryx2.toml\"")
+        .rejects("ipc.iceoryx2-config = \"iceoryx2.toml\" is invalid: it must be an absolute path (valid UTF-8)");
 }
 
 #[test]

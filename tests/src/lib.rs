@@ -35,6 +35,7 @@ impl Domain {
             instance: self.instance.clone(),
             iceoryx2_root: Some(self.root.path().to_path_buf()),
             iceoryx2_prefix: Some(self.prefix.clone()),
+            iceoryx2_config: None,
         }
     }
 
