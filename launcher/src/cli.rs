@@ -1,7 +1,7 @@
 //! The `rtarm` command line: `run` (the Section 7 scenarios, as two processes
 //! over iceoryx2 by default), `plot` and `export` (from a telemetry log).
 
-use crate::ipc_run::{default_realtime, default_wake, locate_binaries, run_ipc, IpcRunOptions};
+use crate::ipc_run::{default_realtime, default_wake, locate_binary, run_ipc, IpcRunOptions};
 use crate::log_trace::{export_csv, plot_log, trace_from_log};
 use crate::runner::{self, RunFault, Trace};
 use crate::scenario::Scenario;
@@ -66,6 +66,58 @@ enum Command {
     },
     /// Benchmarks: `bench jitter` compares the controller's wake-up latency with cyclictest's.
     Bench(BenchArgs),
+    /// Check a plant driver against the wire contract (docs/protocol.md): start it per the driver
+    /// launch contract in a private iceoryx2 domain, play the controller, and report each duty
+    /// (services, startup, lockstep sequence, reply latency, torque, stale and bad commands,
+    /// watchdog, latch and reset, shutdown by command and by SIGTERM, no residue) as PASS or FAIL.
+    #[command(after_help = CONFORMANCE_EXIT_STATUS)]
+    Conformance(ConformanceArgs),
+    /// Read or change a running controller's gains (its parameter service):
+    /// `rtarm param get`, `rtarm param set k-s=0.5 sigma1=5`. A refused change exits 1 with the reason.
+    Param(ParamArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ParamArgs {
+    #[command(subcommand)]
+    action: ParamAction,
+    /// iceoryx2 instance prefix of the controller's services.
+    #[arg(long, default_value = "rtarm", global = true)]
+    instance: String,
+    /// iceoryx2 root path of the controller's domain (default: iceoryx2's).
+    #[arg(long, value_name = "DIR", global = true)]
+    iceoryx2_root: Option<PathBuf>,
+    /// iceoryx2 file prefix of the controller's domain (default: iceoryx2's).
+    #[arg(long, global = true)]
+    iceoryx2_prefix: Option<String>,
+    /// How long to wait for the controller and its answer, ms.
+    #[arg(long, default_value_t = 2000, global = true)]
+    timeout_ms: u64,
+}
+
+#[derive(Subcommand, Debug)]
+enum ParamAction {
+    /// Print the gains in effect, their live bounds and the revision.
+    Get,
+    /// Change gains, all or nothing: NAME=VALUE pairs (alpha sigma1 sigma2 k-n k-y k-s; alpha is fixed while running).
+    Set {
+        #[arg(required = true, value_name = "NAME=VALUE")]
+        changes: Vec<String>,
+    },
+}
+
+fn param(a: &ParamArgs) -> anyhow::Result<()> {
+    let ipc = IpcConfig {
+        instance: a.instance.clone(),
+        iceoryx2_root: a.iceoryx2_root.clone(),
+        iceoryx2_prefix: a.iceoryx2_prefix.clone(),
+        iceoryx2_config: None,
+    };
+    let changes = match &a.action {
+        ParamAction::Get => Vec::new(),
+        ParamAction::Set { changes } => crate::param_cmd::parse_changes(changes)?,
+    };
+    crate::param_cmd::run(&ipc, &changes, std::time::Duration::from_millis(a.timeout_ms))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -134,6 +186,13 @@ struct RunArgs {
     /// Run controller and plant in this process, without IPC (the reference runner).
     #[arg(long)]
     in_process: bool,
+    /// Start the plant as this driver command instead of the built rtarm-plant-sim: run as
+    /// `sh -c CMD` in its own process group with RTARM_PLANT_CONFIG (the plant config written
+    /// to DIR/<scenario>/plant.toml), RTARM_INSTANCE, RTARM_ICEORYX2_ROOT, RTARM_ICEORYX2_PREFIX,
+    /// RTARM_RATE_HZ, RTARM_WATCHDOG_DEADLINE_MS and RTARM_WATCHDOG_LATCH_AFTER_MISSES set;
+    /// output in plant.log. Example: --plant-cmd 'target/release/rtarm-plant-sim --config "$RTARM_PLANT_CONFIG"'.
+    #[arg(long, value_name = "CMD", conflicts_with = "in_process")]
+    plant_cmd: Option<String>,
     /// Run both processes as plain SCHED_OTHER processes. Default for timer and plant pacing:
     /// SCHED_FIFO 80, memory locked, controller pinned to CPU 1 and plant to CPU 0 (each
     /// falls back with a warning where the machine does not permit it).
@@ -163,8 +222,14 @@ pub fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             let _ = e.print();
-            // clap exits 2 on usage errors; here 2 means "a scenario faulted".
-            return if e.use_stderr() { ExitCode::from(1) } else { ExitCode::SUCCESS };
+            // clap exits 2 on usage errors; here 2 means "a scenario faulted" (for
+            // `conformance`, a setup error, which a usage error is).
+            let conformance = std::env::args().skip(1).find(|a| !a.starts_with('-')).is_some_and(|a| a == "conformance");
+            return match (e.use_stderr(), conformance) {
+                (false, _) => ExitCode::SUCCESS,
+                (true, true) => ExitCode::from(2),
+                (true, false) => ExitCode::from(1),
+            };
         }
     };
     init_tracing(cli.verbose);
@@ -173,6 +238,8 @@ pub fn main() -> ExitCode {
         Command::Plot { log, out } => plot_cmd(log, out.as_deref()),
         Command::Export { csv: _, log, output } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
         Command::Bench(args) => bench(args),
+        Command::Conformance(args) => return conformance_cmd(args),
+        Command::Param(a) => param(a).map(|()| Outcome::Completed),
     };
     match result {
         Ok(Outcome::Completed) => ExitCode::SUCCESS,
@@ -252,7 +319,17 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
         iceoryx2_config: None,
     };
     ipc.validate()?;
-    let binaries = if args.in_process { None } else { Some(locate_binaries()?) };
+    let binaries = if args.in_process {
+        None
+    } else {
+        let daemon = locate_binary("RTARM_DAEMON_BIN", "rtarm-daemon")?;
+        // With --plant-cmd the built plant is not needed.
+        let plant = match &args.plant_cmd {
+            Some(_) => PathBuf::new(),
+            None => locate_binary("RTARM_PLANT_SIM_BIN", "rtarm-plant-sim")?,
+        };
+        Some((daemon, plant))
+    };
     if !args.in_process {
         rtarm_ipc::shutdown::install().context("cannot install the SIGINT/SIGTERM handler")?;
     }
@@ -283,12 +360,17 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
                     ipc: ipc.clone(),
                     daemon_bin: daemon_bin.clone(),
                     plant_bin: plant_bin.clone(),
+                    plant_cmd: args.plant_cmd.clone(),
                     work_dir: dir.clone(),
                     progress: true,
                 };
                 eprintln!(
-                    "{}: controller and plant as two processes, pacing {:?} (wake: controller {:?}, plant {:?})",
-                    s.name, opts.pacing, opts.daemon_wake, opts.plant_wake
+                    "{}: controller and plant as two processes, pacing {:?} (wake: controller {:?}, plant {:?}){}",
+                    s.name,
+                    opts.pacing,
+                    opts.daemon_wake,
+                    opts.plant_wake,
+                    opts.plant_cmd.as_ref().map_or(String::new(), |c| format!(", plant driver `{c}`"))
                 );
                 let (trace, ipc_summary) = run_two_processes(s, &opts)?;
                 (trace, Some(ipc_summary))
@@ -352,8 +434,9 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         });
     } else if !run.daemon_status.success() || !run.plant_status.success() {
         trace.fault = Some(RunFault::Process(format!(
-            "rtarm-daemon {}, rtarm-plant-sim {}; see daemon.log and plant.log in {}",
+            "rtarm-daemon {}, {} {}; see daemon.log and plant.log in {}",
             run.daemon_status,
+            opts.plant_cmd.as_ref().map_or("rtarm-plant-sim".to_string(), |c| format!("plant driver `{c}`")),
             run.plant_status,
             opts.work_dir.display()
         )));
@@ -491,4 +574,95 @@ fn bench(args: &BenchArgs) -> anyhow::Result<Outcome> {
             jitter::run(&opts).map(|_| Outcome::Completed)
         }
     }
+}
+
+const CONFORMANCE_EXIT_STATUS: &str = "\
+Exit status:
+  0  every check passed
+  1  at least one check failed (the table says which, with its rule)
+  2  setup error: bad arguments, cannot create the domain or the work directory, cannot start `sh`";
+
+#[derive(clap::Args, Debug)]
+struct ConformanceArgs {
+    /// The driver under test, a shell command run as `sh -c CMD` per the driver launch contract
+    /// (RTARM_PLANT_CONFIG and the RTARM_* variables set), e.g.
+    /// 'target/release/rtarm-plant-sim --config "$RTARM_PLANT_CONFIG"'.
+    #[arg(long, value_name = "CMD")]
+    driver: String,
+    /// Control rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Lockstep ticks of the sequence and latency checks.
+    #[arg(long, default_value_t = 2000)]
+    ticks: u64,
+    /// Watchdog deadline the driver is configured with (plant config and RTARM_WATCHDOG_DEADLINE_MS), ms.
+    #[arg(long, default_value_t = 20.0)]
+    deadline_ms: f64,
+    /// Watchdog misses in a row before COMM_LOST latches (RTARM_WATCHDOG_LATCH_AFTER_MISSES).
+    #[arg(long, default_value_t = 5)]
+    latch_after: u32,
+    /// Startup timeout: how long the driver has to create its services, and then to publish state 0, s.
+    #[arg(long, default_value_t = 10.0)]
+    timeout_s: f64,
+    /// Also write the report as JSON to FILE.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Directory for the generated plant configs and the driver logs (default: a temporary
+    /// directory, removed when every check passed).
+    #[arg(long, value_name = "DIR")]
+    work_dir: Option<PathBuf>,
+    /// Scenario file whose [initial] and [plant] go into the plant config (default: the paper arm).
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// No SCHED_FIFO, neither for the driver (its [realtime]) nor for the measuring thread.
+    #[arg(long)]
+    no_realtime: bool,
+    /// [timing] wake of the generated plant config (how rtarm-plant-sim waits for commands;
+    /// other drivers may ignore it). With `event` plant-sim's watchdog fires up to 3 kernel
+    /// jiffies late.
+    #[arg(long, value_enum, default_value = "sleep-then-spin")]
+    driver_wake: WakeArg,
+}
+
+fn conformance_cmd(a: &ConformanceArgs) -> ExitCode {
+    use crate::conformance::{self, ConformanceOptions};
+    if let Err(e) = rtarm_ipc::shutdown::install() {
+        eprintln!("rtarm: error: cannot install the SIGINT/SIGTERM handler: {e}");
+        return ExitCode::from(2);
+    }
+    let scenario = match &a.scenario {
+        None => None,
+        Some(p) => match Scenario::load(p) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("rtarm: error: cannot load scenario file {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        },
+    };
+    let o = ConformanceOptions {
+        driver: a.driver.clone(),
+        rate_hz: a.rate_hz,
+        ticks: a.ticks,
+        deadline_ms: a.deadline_ms,
+        latch_after: a.latch_after,
+        timeout_s: a.timeout_s,
+        work_dir: a.work_dir.clone(),
+        scenario,
+        realtime: !a.no_realtime,
+        driver_wake: a.driver_wake.into(),
+    };
+    eprintln!("rtarm conformance: checking `{}` ...", o.driver);
+    let report = conformance::run(&o);
+    print!("{}", report.render());
+    if let Some(path) = &a.json {
+        let written = serde_json::to_string_pretty(&report)
+            .map_err(|e| e.to_string())
+            .and_then(|text| std::fs::write(path, text + "\n").map_err(|e| e.to_string()));
+        if let Err(e) = written {
+            eprintln!("rtarm: error: cannot write {}: {e}", path.display());
+            return ExitCode::from(2);
+        }
+    }
+    ExitCode::from(report.exit_code())
 }

@@ -1,8 +1,10 @@
 //! The two-process run: the launcher writes the controller's and the plant's
-//! config files from a scenario, starts `rtarm-daemon` and `rtarm-plant-sim` as
-//! real processes over iceoryx2, records every telemetry message to a log file,
+//! config files from a scenario, starts `rtarm-daemon` and the plant driver
+//! (`rtarm-plant-sim`, or any driver command, see [`crate::driver`]) as real
+//! processes over iceoryx2, records every telemetry message to a log file,
 //! shows progress, and stops both cleanly.
 
+use crate::driver::{Driver, DriverProgram};
 use crate::scenario::Scenario;
 use crate::telemetry_log::{LogMeta, LogWriter};
 use anyhow::{bail, Context};
@@ -26,6 +28,10 @@ pub struct IpcRunOptions {
     pub ipc: IpcConfig,
     pub daemon_bin: PathBuf,
     pub plant_bin: PathBuf,
+    /// The plant as a driver command, started per the driver launch contract
+    /// (`sh -c CMD` with `RTARM_PLANT_CONFIG` etc., see [`crate::driver`]).
+    /// `None`: `plant_bin --config plant.toml`, in its own process group too.
+    pub plant_cmd: Option<String>,
     /// Receives daemon.toml, plant.toml, daemon.log, plant.log and the telemetry log.
     pub work_dir: PathBuf,
     /// Print a progress line once a second.
@@ -116,6 +122,13 @@ pub fn simulation_watchdog() -> rtarm_plant_sim::config::WatchdogConfig {
 /// workspace's target directory), or where the environment variables
 /// `RTARM_DAEMON_BIN` / `RTARM_PLANT_SIM_BIN` point.
 pub fn locate_binaries() -> anyhow::Result<(PathBuf, PathBuf)> {
+    Ok((locate_binary("RTARM_DAEMON_BIN", "rtarm-daemon")?, locate_binary("RTARM_PLANT_SIM_BIN", "rtarm-plant-sim")?))
+}
+
+/// One executable of the workspace: where `var` points, else `name` next to
+/// the running executable (or one directory up, for test executables in
+/// target/<profile>/deps).
+pub fn locate_binary(var: &str, name: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("cannot find the running executable")?;
     let mut dirs: Vec<PathBuf> = Vec::new();
     if let Some(d) = exe.parent() {
@@ -125,19 +138,15 @@ pub fn locate_binaries() -> anyhow::Result<(PathBuf, PathBuf)> {
             dirs.push(p.to_path_buf());
         }
     }
-    let find = |var: &str, name: &str| -> anyhow::Result<PathBuf> {
-        if let Some(p) = std::env::var_os(var) {
-            return Ok(PathBuf::from(p));
-        }
-        dirs.iter().map(|d| d.join(name)).find(|p| p.is_file()).with_context(|| {
-            format!(
-                "cannot find the {name} executable next to {} (build it with `cargo build --release`, \
-                 or set {var})",
-                exe.display()
-            )
-        })
-    };
-    Ok((find("RTARM_DAEMON_BIN", "rtarm-daemon")?, find("RTARM_PLANT_SIM_BIN", "rtarm-plant-sim")?))
+    if let Some(p) = std::env::var_os(var) {
+        return Ok(PathBuf::from(p));
+    }
+    dirs.iter().map(|d| d.join(name)).find(|p| p.is_file()).with_context(|| {
+        format!(
+            "cannot find the {name} executable next to {} (build it with `cargo build --release`, or set {var})",
+            exe.display()
+        )
+    })
 }
 
 /// Result of a two-process run.
@@ -194,9 +203,11 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let dcfg = daemon_config(s, o);
     let pcfg = plant_config(s, o);
     let daemon_toml = o.work_dir.join("daemon.toml");
-    let plant_toml = o.work_dir.join("plant.toml");
     std::fs::write(&daemon_toml, toml::to_string(&dcfg)?).with_context(|| format!("cannot write {}", daemon_toml.display()))?;
-    std::fs::write(&plant_toml, toml::to_string(&pcfg)?).with_context(|| format!("cannot write {}", plant_toml.display()))?;
+    let plant_program = match &o.plant_cmd {
+        Some(cmd) => DriverProgram::Shell(cmd.clone()),
+        None => DriverProgram::Binary(o.plant_bin.clone()),
+    };
     let ticks = s.ticks();
 
     // The recorder subscribes before the daemon exists, so it sees every message.
@@ -220,15 +231,16 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let mut writer = LogWriter::create(&log_path, &meta)?;
 
     let started = Instant::now();
-    let mut plant = spawn(&o.plant_bin, &plant_toml, &o.work_dir.join("plant.log"))?;
+    // Writes plant.toml, logs to plant.log.
+    let mut plant = Driver::start(&plant_program, &pcfg, &o.work_dir, "plant")?;
     let mut daemon = match spawn(&o.daemon_bin, &daemon_toml, &o.work_dir.join("daemon.log")) {
         Ok(d) => d,
         Err(e) => {
-            let _ = stop(&mut plant, Duration::from_secs(2));
+            let _ = plant.stop(Duration::from_secs(2));
             return Err(e);
         }
     };
-    tracing::info!(plant = plant.id(), daemon = daemon.id(), instance = %instance, "processes started");
+    tracing::info!(plant = plant.pid(), daemon = daemon.id(), instance = %instance, "processes started");
 
     let mut frames: Vec<Telemetry> = Vec::with_capacity(ticks as usize + 1);
     let mut gaps: u64 = 0;
@@ -264,7 +276,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
         }
         if shutdown::requested() && !forwarded_signal {
             signal(&daemon, libc::SIGTERM);
-            signal(&plant, libc::SIGTERM);
+            plant.terminate();
             forwarded_signal = true;
         }
         let done = daemon.try_wait()?.is_some() && plant.try_wait()?.is_some();
@@ -283,7 +295,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
         if !got {
             if last_message.elapsed() > silence_limit && !done && tel_in.is_some() {
                 let _ = stop(&mut daemon, Duration::from_secs(2));
-                let _ = stop(&mut plant, Duration::from_secs(2));
+                let _ = plant.stop(Duration::from_secs(2));
                 bail!(
                     "no telemetry for {} s (see {} and {})",
                     silence_limit.as_secs(),
@@ -309,7 +321,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     }
     writer.flush()?;
     let daemon_status = stop(&mut daemon, Duration::from_secs(2))?;
-    let plant_status = stop(&mut plant, Duration::from_secs(2))?;
+    let plant_status = plant.stop(Duration::from_secs(2))?;
     writer.finish()?;
     drop(node);
     if !rtarm_ipc::cleanup_domain(&o.ipc)? {

@@ -651,6 +651,7 @@ impl Bench {
             ipc: ipc.clone(),
             daemon_bin: self.daemon_bin.clone(),
             plant_bin: self.plant_bin.clone(),
+            plant_cmd: None,
             work_dir: work.path().to_path_buf(),
             progress: false,
             daemon_rt: RealtimeConfig::fifo(PRIORITY, Some(MEASURED_CPU)),

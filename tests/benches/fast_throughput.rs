@@ -136,6 +136,7 @@ fn run() -> Result<()> {
             ipc: d.ipc(),
             daemon_bin: daemon_bin.clone(),
             plant_bin: plant_bin.clone(),
+            plant_cmd: None,
             work_dir: d.work.path().to_path_buf(),
             progress: false,
             daemon_rt: Default::default(),

@@ -184,6 +184,7 @@ fn run_mode(scenario: &Scenario, plant_bin: &Path, mode: Mode) -> Result<ModeRes
         ipc: ipc.clone(),
         daemon_bin: PathBuf::new(),
         plant_bin: plant_bin.to_path_buf(),
+        plant_cmd: None,
         work_dir: d.work.path().to_path_buf(),
         progress: false,
         daemon_rt: Default::default(),

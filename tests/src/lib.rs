@@ -184,6 +184,7 @@ pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_launcher::ipc
         ipc: d.ipc(),
         daemon_bin,
         plant_bin,
+        plant_cmd: None,
         work_dir: d.work.path().to_path_buf(),
         progress: false,
     }
