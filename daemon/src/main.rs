@@ -50,7 +50,29 @@ fn main() -> ExitCode {
         eprintln!("rtarm-daemon: error: cannot install the signal handler: {e}");
         return ExitCode::from(1);
     }
+    // Under systemd (NOTIFY_SOCKET set): READY=1 after the first good control
+    // cycle, STOPPING=1 when the stop begins, WATCHDOG=1 while the loop goes
+    // round (rtarm_ipc::notify). Without a service manager: nothing.
+    let notifier = match rtarm_ipc::notify::start(rtarm_ipc::notify::Settings {
+        waiting_status: format!("waiting for the plant on rtarm/{}/plant/state", cfg.ipc.instance),
+        ready_status: format!(
+            "controlling rtarm/{} at {} Hz, {} pacing",
+            cfg.ipc.instance,
+            cfg.controller.rate_hz,
+            format!("{:?}", cfg.timing.pacing).to_lowercase()
+        ),
+        // The hold loop goes round once per peer timeout while it waits for a plant.
+        max_loop_gap: std::time::Duration::from_millis(cfg.timing.peer_timeout_ms)
+            + std::time::Duration::from_secs_f64(cfg.controller.period_s()),
+    }) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("rtarm-daemon: error: cannot start the service-manager notifier: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let result = run(&cfg);
+    notifier.finish();
     // Best effort: if this was the last node of the domain, leave nothing behind.
     let _ = rtarm_ipc::cleanup_domain(&cfg.ipc);
     match result {

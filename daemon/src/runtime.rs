@@ -415,6 +415,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             _ => None,
         };
         let woke_ns = clock::now_ns();
+        rtarm_ipc::notify::heartbeat(); // the loop went round (service-manager watchdog): a store
         // Allocation audit: what the control thread allocated since the last wake-up.
         let allocs_now = rtarm_ipc::alloc_count::thread_allocations();
         let prev_tick_allocs = match (allocs_now, allocs_at_wake) {
@@ -561,6 +562,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         let cmd_ns = clock::now_ns();
         cmd.header.stamp_ns = cmd_ns;
         cmd_out.send(&cmd)?;
+        rtarm_ipc::notify::ready(); // a good cycle is out: READY=1 (a store; sent off the loop)
 
         // 5. Telemetry.
         let compute_ns = cmd_ns.saturating_sub(arrival_ns);
@@ -664,6 +666,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             next_report = cmd_ns.max(next_report) + 1_000_000_000;
         }
     };
+    rtarm_ipc::notify::stopping(); // STOPPING=1 (a store; sent off the loop)
 
     // The last command is always the safe one, flagged as the controller's last.
     let final_state_seq = match end {

@@ -45,7 +45,25 @@ fn main() -> ExitCode {
         eprintln!("rtarm-plant-sim: error: cannot install the signal handler: {e}");
         return ExitCode::from(1);
     }
+    // Under systemd (NOTIFY_SOCKET set): READY=1 once the services are open (the
+    // daemon's unit is ordered after this one, so the plant must not wait for it),
+    // STOPPING=1 when the stop begins, WATCHDOG=1 while states go out
+    // (rtarm_ipc::notify). Without a service manager: nothing.
+    let notifier = match rtarm_ipc::notify::start(rtarm_ipc::notify::Settings {
+        waiting_status: "starting".into(),
+        ready_status: format!("serving rtarm/{} at {} Hz, {} pacing", cfg.ipc.instance, cfg.rate_hz, format!("{:?}", cfg.timing.pacing).to_lowercase()),
+        // Once running, a state goes out at least once per watchdog deadline.
+        max_loop_gap: std::time::Duration::from_secs_f64(cfg.watchdog.deadline_ms / 1e3)
+            + std::time::Duration::from_secs_f64(cfg.period_s()),
+    }) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("rtarm-plant-sim: error: cannot start the service-manager notifier: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let result = serve(&cfg);
+    notifier.finish();
     // Best effort: if this was the last node of the domain, leave nothing behind.
     let _ = rtarm_ipc::cleanup_domain(&cfg.ipc);
     match result {

@@ -147,6 +147,8 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     )?;
 
     rtarm_ipc::rt::apply(&cfg.realtime).log("rtarm-plant-sim");
+    // Services open: the plant serves (READY=1 under systemd, before any controller comes).
+    rtarm_ipc::notify::ready();
     tracing::info!(instance = %instance, pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.rate_hz, "waiting for a controller");
     if !state_out.wait_for_subscribers(1, Duration::from_millis(t.startup_timeout_ms)) {
         if shutdown::requested() {
@@ -281,6 +283,7 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         };
         seq += 1;
         published_ns = publish(seq, status, &state)?;
+        rtarm_ipc::notify::heartbeat(); // a state is out (service-manager watchdog): a store
         window_ticks += 1;
 
         // Once a second, between ticks: one statistics line.
@@ -302,6 +305,7 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
             }
         }
     };
+    rtarm_ipc::notify::stopping();
     tracing::info!(?counters, "plant watchdog and validation counters");
 
     // The plant's last state (the last good one) says that it stops. Before the
