@@ -1104,7 +1104,7 @@ fn start(c: &mut Ctx, label: &str) -> Result<Start, Abort> {
                 true,
                 ru.clone(),
                 format!(
-                    "state 0 {after_ms:.1} ms after our subscriber connected (bound {} ms): version {}, instance {:#010x}, \
+                    "state 0 {after_ms:.2} ms after our subscriber connected (bound {} ms): version {}, instance {:#010x}, \
                      session {:#010x}, status 0, t_s {}",
                     c.startup_ns / 1_000_000,
                     m.header.protocol_version,
