@@ -452,3 +452,81 @@ fn install_sh_is_idempotent_keeps_edited_configs_and_enables_nothing() {
     let (ok, out) = install(&["--bogus"]);
     assert!(!ok && out.contains("unknown option --bogus"), "{out}");
 }
+
+// ---- the limits are enough: no capability needed --------------------------------------
+
+#[test]
+fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
+    // What the units do (User=, CapabilityBoundingSet= empty, LimitRTPRIO=80,
+    // LimitMEMLOCK=infinity), done with prlimit and setpriv: both processes run
+    // as `nobody` without any capability, with the deployed [realtime] setup.
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    let tools = ["/usr/bin/prlimit", "/usr/bin/setpriv"].iter().all(|p| Path::new(p).is_file());
+    if !root || !tools || !user_exists("nobody") {
+        eprintln!("SKIPPED: needs root, prlimit and setpriv (util-linux) and the user nobody");
+        return;
+    }
+    // Raising the hard limits needs CAP_SYS_RESOURCE, which systemd has and a
+    // sandbox may not. Then the run goes on with the machine's limits as a check
+    // of the rest (an unprivileged user's domain and checkpoint) and of the fallback.
+    let raise = Command::new("/usr/bin/prlimit").args(["--rtprio=80", "--memlock=unlimited", "true"]).output().unwrap();
+    let limits = raise.status.success();
+    if !limits {
+        eprintln!(
+            "PARTLY SKIPPED: this machine cannot raise RLIMIT_RTPRIO/RLIMIT_MEMLOCK (no CAP_SYS_RESOURCE here: {}); \
+             the LimitRTPRIO=/LimitMEMLOCK= claim is not checked, only the unprivileged run and its fallback",
+            String::from_utf8_lossy(&raise.stderr).trim()
+        );
+    }
+    let d = rtarm_system_tests::Domain::new("deploy_limits");
+    // The domain's root path belongs to the unprivileged user, as /run/rtarm to rtarm.
+    let nobody = Command::new("id").args(["-u", "nobody"]).output().unwrap();
+    let uid: u32 = String::from_utf8_lossy(&nobody.stdout).trim().parse().unwrap();
+    let gid = Command::new("id").args(["-g", "nobody"]).output().unwrap();
+    let gid: u32 = String::from_utf8_lossy(&gid.stdout).trim().parse().unwrap();
+    std::os::unix::fs::chown(d.root.path(), Some(uid), Some(gid)).unwrap();
+    let (mut dc, mut pc, state) = deployed_configs();
+    std::os::unix::fs::chown(state.path(), Some(uid), Some(gid)).unwrap();
+    for ipc in [&mut dc.ipc, &mut pc.ipc] {
+        ipc.instance = d.instance.clone();
+        ipc.iceoryx2_root = Some(d.root.path().to_path_buf());
+        ipc.iceoryx2_prefix = Some(d.prefix.clone());
+    }
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 {
+        dc.realtime.cpu = Some(0);
+    }
+    dc.run.ticks = Some(500);
+    pc.run.ticks = Some(500);
+    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (u, g) = (format!("--reuid={uid}"), format!("--regid={gid}"));
+    let limit_args = ["/usr/bin/prlimit", "--rtprio=80", "--memlock=unlimited"];
+    let drop_args = ["/usr/bin/setpriv", &u, &g, "--clear-groups", "--inh-caps=-all", "--bounding-set=-all", "--no-new-privs"];
+    let wrapper: Vec<&str> = if limits { limit_args.iter().chain(&drop_args).copied().collect() } else { drop_args.to_vec() };
+    let mut plant = rtarm_system_tests::spawn_wrapped(&d, &wrapper, &plant_bin, "plant", &pc);
+    let mut daemon = rtarm_system_tests::spawn_wrapped(&d, &wrapper, &daemon_bin, "daemon", &dc);
+    let ds = daemon.wait(std::time::Duration::from_secs(30));
+    let ps = plant.wait(std::time::Duration::from_secs(30));
+    let (dl, pl) = (daemon.log_text(), plant.log_text());
+    assert!(ds.success() && ps.success(), "daemon {ds}:\n{dl}\nplant {ps}:\n{pl}");
+    for (who, log, cpu) in [("rtarm-daemon", &dl, dc.realtime.cpu), ("rtarm-plant-sim", &pl, pc.realtime.cpu)] {
+        let line = log.lines().find(|l| l.contains(&format!("{who}: real-time setup"))).unwrap_or_else(|| panic!("{log}"));
+        eprintln!("as nobody without capabilities (limits raised: {limits}): {}", line.trim());
+        let pinned = format!("cpu=Some({})", cpu.unwrap());
+        if limits {
+            for want in ["fifo=true", "priority=80", "memory_locked=true", &pinned] {
+                assert!(line.contains(want), "{who}: {want} missing in {line:?}\n{log}");
+            }
+            assert!(!log.contains("refused"), "{who}: a real-time step was refused:\n{log}");
+        } else {
+            // The machine's own limits (RLIMIT_RTPRIO 0 here): each step falls back, pinning stays.
+            for want in ["fifo=false", &pinned] {
+                assert!(line.contains(want), "{who}: {want} missing in {line:?}\n{log}");
+            }
+            assert!(log.contains("SCHED_FIFO priority 80 refused"), "{who}:\n{log}");
+        }
+    }
+    assert!(state.path().join("estimate.ckpt").is_file(), "the unprivileged daemon saved its checkpoint:\n{dl}");
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+}
