@@ -4,6 +4,8 @@
 //! [`Domain::assert_no_residue`] checks that nothing of the test is left in
 //! `/dev/shm` or under the root path.
 
+pub mod python;
+
 use rtarm_ipc::IpcConfig;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};

@@ -1,0 +1,226 @@
+//! The Python environment of the system tests and the Python plant driver
+//! (`drivers/python/rtarm_plant.py`) as a process.
+//!
+//! [`python`] returns an interpreter that has `drivers/python/requirements.txt`
+//! installed: a venv under the workspace's target directory
+//! (`<target>/python-venv`), built once with `python3 -m venv` and `pip install
+//! -r` and reused afterwards (rebuilt when requirements.txt changes). Test
+//! processes and threads that ask at the same time are serialised by a lock file
+//! (`flock`); the venv is built in a temporary directory and renamed into place,
+//! so a half-built one is never used. A failure (no python3, no venv module, pip
+//! without network) panics with the command's output: the tests that need the
+//! peer fail, they are never skipped.
+
+use crate::{Domain, Proc, Recorded};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// The workspace root (the parent of this crate's manifest directory).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+}
+
+/// `drivers/python/rtarm_plant.py`.
+pub fn driver_script() -> PathBuf {
+    workspace_root().join("drivers/python/rtarm_plant.py")
+}
+
+/// `drivers/python/requirements.txt`.
+pub fn requirements() -> PathBuf {
+    workspace_root().join("drivers/python/requirements.txt")
+}
+
+/// The workspace's target directory, found from the test executable's path
+/// (`<target>/<profile>/deps/<test>`), as `locate_binaries` finds the binaries;
+/// `CARGO_TARGET_DIR`, then `<workspace>/target` otherwise.
+pub fn target_dir() -> PathBuf {
+    if let Ok(exe) = std::env::current_exe() {
+        let deps = exe.parent();
+        if let Some(target) = deps.filter(|d| d.ends_with("deps")).and_then(Path::parent).and_then(Path::parent) {
+            return target.to_path_buf();
+        }
+    }
+    std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace_root().join("target"))
+}
+
+/// The interpreter of the test venv, built on first use (see the module docs).
+/// Base interpreter: `$RTARM_PYTHON3`, default `python3` from `PATH`.
+pub fn python() -> PathBuf {
+    static VENV: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match VENV.get_or_init(|| ensure_venv(&target_dir())) {
+        Ok(p) => p.clone(),
+        Err(e) => panic!("the Python environment of the tests could not be set up:\n{e}"),
+    }
+}
+
+fn run(cmd: &mut Command) -> Result<String, String> {
+    let shown = format!("{cmd:?}");
+    let out = cmd.output().map_err(|e| format!("cannot run {shown}: {e}"))?;
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    if out.status.success() {
+        Ok(text)
+    } else {
+        Err(format!("{shown} failed ({}):\n{text}", out.status))
+    }
+}
+
+/// Holds an exclusive `flock` on a file until dropped.
+struct FileLock(std::fs::File);
+
+impl FileLock {
+    fn acquire(path: &Path) -> Result<Self, String> {
+        use std::os::unix::io::AsRawFd;
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(path)
+            .map_err(|e| format!("cannot open the lock file {}: {e}", path.display()))?;
+        loop {
+            // SAFETY: flock on a file descriptor we own; no memory is passed.
+            if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) } == 0 {
+                return Ok(FileLock(f));
+            }
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(format!("cannot lock {}: {e}", path.display()));
+            }
+        }
+    }
+}
+
+impl Drop for FileLock {
+    fn drop(&mut self) {
+        use std::os::unix::io::AsRawFd;
+        // SAFETY: as above; closing the file would release the lock as well.
+        unsafe { libc::flock(self.0.as_raw_fd(), libc::LOCK_UN) };
+    }
+}
+
+/// Name of the file in the venv that records the requirements it was built from.
+const MARKER: &str = "rtarm-requirements.txt";
+
+fn ensure_venv(target: &Path) -> Result<PathBuf, String> {
+    let reqs = std::fs::read_to_string(requirements()).map_err(|e| format!("cannot read {}: {e}", requirements().display()))?;
+    std::fs::create_dir_all(target).map_err(|e| format!("cannot create {}: {e}", target.display()))?;
+    let venv = target.join("python-venv");
+    let interpreter = venv.join("bin/python");
+    let _lock = FileLock::acquire(&target.join("python-venv.lock"))?;
+    if interpreter.is_file() && std::fs::read_to_string(venv.join(MARKER)).is_ok_and(|m| m == reqs) {
+        return Ok(interpreter);
+    }
+    // Build it beside the final place, then rename: the venv appears complete or not at all.
+    let tmp = target.join(format!("python-venv.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let base = std::env::var_os("RTARM_PYTHON3").unwrap_or_else(|| "python3".into());
+    let mut log = run(Command::new(&base).arg("-m").arg("venv").arg(&tmp)).map_err(|e| {
+        format!("{e}\n(a Python 3.8+ with the venv module is needed: e.g. apt-get install python3-venv)")
+    })?;
+    log += &run(Command::new(tmp.join("bin/python"))
+        .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-r"])
+        .arg(requirements()))?;
+    // The environment must do what the tests need: import the binding and the driver.
+    let check = format!(
+        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant; print('iceoryx2 and rtarm_plant import')",
+        driver_script().parent().unwrap().display().to_string()
+    );
+    log += &run(Command::new(tmp.join("bin/python")).env("PYTHONDONTWRITEBYTECODE", "1").arg("-c").arg(&check))?;
+    std::fs::write(tmp.join(MARKER), &reqs).map_err(|e| format!("cannot write the venv marker: {e}"))?;
+    if venv.exists() {
+        std::fs::remove_dir_all(&venv).map_err(|e| format!("cannot remove the old {}: {e}", venv.display()))?;
+    }
+    std::fs::rename(&tmp, &venv).map_err(|e| format!("cannot move {} to {}: {e}", tmp.display(), venv.display()))?;
+    eprintln!("python venv built at {}:\n{}", venv.display(), log.lines().last().unwrap_or(""));
+    Ok(interpreter)
+}
+
+/// The shell command line (for `sh -c`, the driver launch contract) that starts
+/// the Python driver with the venv's interpreter on `$RTARM_PLANT_CONFIG`,
+/// followed by `extra` (e.g. `--misbehave slow-reply`).
+pub fn driver_command(extra: &str) -> String {
+    let quote = |p: &Path| format!("'{}'", p.display().to_string().replace('\'', "'\\''"));
+    let cmd = format!("{} {} --config \"$RTARM_PLANT_CONFIG\"", quote(&python()), quote(&driver_script()));
+    if extra.is_empty() {
+        cmd
+    } else {
+        format!("{cmd} {extra}")
+    }
+}
+
+/// Writes `config` as TOML into the domain's work directory and starts the
+/// Python plant driver on it (`python rtarm_plant.py --config FILE ARGS`), its
+/// stderr captured to `<name>.log`.
+pub fn spawn_python_plant(d: &Domain, name: &str, config: &impl serde::Serialize, args: &[&str]) -> Proc {
+    let cfg_path = d.work.path().join(format!("{name}.toml"));
+    std::fs::write(&cfg_path, toml::to_string(config).expect("config serialises")).unwrap();
+    spawn_python_plant_file(d, name, &cfg_path, args)
+}
+
+/// As [`spawn_python_plant`] with a config file that already exists.
+pub fn spawn_python_plant_file(d: &Domain, name: &str, cfg_path: &Path, args: &[&str]) -> Proc {
+    let log = d.work.path().join(format!("{name}.log"));
+    let py = python();
+    let child = Command::new(&py)
+        .arg(driver_script())
+        .arg("--config")
+        .arg(cfg_path)
+        .args(args)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {} {}: {e}", py.display(), driver_script().display()));
+    Proc { child, log }
+}
+
+/// [`crate::record_run`] with the Python driver as the plant: starts it (with
+/// `plant_args`) and the daemon, records telemetry until the FINAL message,
+/// waits for both, cleans the domain and checks it for residue.
+pub fn record_python_run(
+    d: &Domain,
+    daemon_cfg: &rtarm_daemon::runtime::DaemonConfig,
+    plant_cfg: &rtarm_plant_sim::config::PlantSimConfig,
+    plant_args: &[&str],
+) -> Recorded {
+    use rtarm_ipc::{Inbox, PubSubSettings, Received, WakeStrategy};
+    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let instance = rtarm_protocol::Instance::new(&d.instance).unwrap();
+    let node = rtarm_ipc::open_node(&daemon_cfg.ipc, "test-recorder").unwrap();
+    let inbox = Inbox::<rtarm_protocol::Telemetry>::open(
+        &node,
+        &instance.telemetry_service(),
+        None,
+        PubSubSettings::TELEMETRY,
+        WakeStrategy::Event,
+        0,
+    )
+    .unwrap();
+    let mut plant = spawn_python_plant(d, "plant", plant_cfg, plant_args);
+    let mut daemon = crate::spawn(d, &daemon_bin, "daemon", daemon_cfg);
+    let mut frames = Vec::new();
+    let mut tel = Some(inbox);
+    while let Some(inbox) = &tel {
+        match inbox.recv_until(rtarm_ipc::clock::now_ns() + 20_000_000_000, None).unwrap() {
+            Received::Message(m) => {
+                frames.push(m);
+                if m.flags & rtarm_protocol::telemetry_flags::FINAL != 0 {
+                    tel = None;
+                }
+            }
+            other => panic!(
+                "no telemetry within 20 s ({other:?}); daemon log:\n{}\nplant log:\n{}",
+                daemon.log_text(),
+                plant.log_text()
+            ),
+        }
+    }
+    let ds = daemon.wait(std::time::Duration::from_secs(10));
+    let ps = plant.wait(std::time::Duration::from_secs(10));
+    let r = Recorded { frames, daemon: ds, plant: ps, daemon_log: daemon.log_text(), plant_log: plant.log_text() };
+    drop((daemon, plant, node));
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+    r
+}
