@@ -27,61 +27,33 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
 /// `[live-params]` of the daemon config: whether the service runs and the
-/// inclusive bounds a live change must stay within.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// inclusive bounds a live change must stay within. A range left out defaults
+/// to a decade either way of the configured gain, within the gain's
+/// structural range (`Gains::validate`): [g/10, min(10 g, 1e4)] (k-y: 1e3),
+/// and for k_s, which may be 0, [0, min(max(10 k_s, 10), 1e4)]. With the
+/// paper's gains: sigma1 [0.4, 40], sigma2 [0.8, 80], k-n [0.8, 80],
+/// k-y [0.1, 10], k-s [0, 20].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct LiveParamsConfig {
-    /// Serve the parameter service (reads and changes). Default: true.
-    #[serde(default = "default_enabled")]
-    pub enabled: bool,
+    /// Serve changes (reads are always served). Default: true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub enabled: Option<bool>,
     /// [min, max] of sigma1, 1/s.
-    #[serde(default = "default_sigma")]
-    pub sigma1: [f64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
+    pub sigma1: Option<[f64; 2]>,
     /// [min, max] of sigma2, 1/s.
-    #[serde(default = "default_sigma")]
-    pub sigma2: [f64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
+    pub sigma2: Option<[f64; 2]>,
     /// [min, max] of k_n, 1/s.
-    #[serde(default = "default_k_n")]
-    pub k_n: [f64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
+    pub k_n: Option<[f64; 2]>,
     /// [min, max] of k_y.
-    #[serde(default = "default_k_y")]
-    pub k_y: [f64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
+    pub k_y: Option<[f64; 2]>,
     /// [min, max] of k_s (0 switches the sub-task off).
-    #[serde(default = "default_k_s")]
-    pub k_s: [f64; 2],
-}
-
-fn default_enabled() -> bool {
-    true
-}
-fn default_sigma() -> [f64; 2] {
-    [0.5, 40.0]
-}
-fn default_k_n() -> [f64; 2] {
-    [0.5, 100.0]
-}
-fn default_k_y() -> [f64; 2] {
-    [0.05, 20.0]
-}
-fn default_k_s() -> [f64; 2] {
-    [0.0, 20.0]
-}
-
-impl Default for LiveParamsConfig {
-    /// Bounds around the paper's gains (sigma1 = 4, sigma2 = 8, k_n = 8,
-    /// k_y = 1, k_s = 2) wide enough for tuning, narrow enough that a typo
-    /// (an extra zero) is refused: the largest k_v = 80 1/s keeps the
-    /// error dynamics ten times slower than a 1 kHz loop.
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            sigma1: default_sigma(),
-            sigma2: default_sigma(),
-            k_n: default_k_n(),
-            k_y: default_k_y(),
-            k_s: default_k_s(),
-        }
-    }
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "rtarm_model::exact::option_array")]
+    pub k_s: Option<[f64; 2]>,
 }
 
 /// A `[live-params]` section that cannot be used.
@@ -93,29 +65,53 @@ pub enum LiveParamsConfigError {
     StartOutside { field: &'static str, value: f64, min: f64, max: f64 },
 }
 
+/// name, configured range, configured gain, whether 0 is allowed, structural maximum.
+type Range = (&'static str, Option<[f64; 2]>, f64, bool, f64);
+
 impl LiveParamsConfig {
-    /// Inclusive [min, max] per gain index ([`gain`]); alpha's is empty (not live).
+    pub fn enabled(&self) -> bool {
+        self.enabled.unwrap_or(true)
+    }
+
+    fn ranges(&self, g: &Gains) -> [Range; 5] {
+        [
+            ("sigma1", self.sigma1, g.sigma1, false, 1e4),
+            ("sigma2", self.sigma2, g.sigma2, false, 1e4),
+            ("k-n", self.k_n, g.k_n, false, 1e4),
+            ("k-y", self.k_y, g.k_y, false, 1e3),
+            ("k-s", self.k_s, g.k_s, true, 1e4),
+        ]
+    }
+
+    fn range_or_default(r: &Range) -> [f64; 2] {
+        let &(_, given, g, zero_ok, hi) = r;
+        given.unwrap_or(if zero_ok { [0.0, (10.0 * g).max(10.0).min(hi)] } else { [g / 10.0, (10.0 * g).min(hi)] })
+    }
+
+    /// Inclusive [min, max] per gain index ([`gain`]); alpha's is its
+    /// configured value (it is not live).
     pub fn bounds(&self, start: &Gains) -> ([f64; N_GAINS], [f64; N_GAINS]) {
-        let b = [[start.alpha, start.alpha], self.sigma1, self.sigma2, self.k_n, self.k_y, self.k_s];
+        let r = self.ranges(start).map(|r| Self::range_or_default(&r));
+        let b = [[start.alpha, start.alpha], r[0], r[1], r[2], r[3], r[4]];
         (b.map(|r| r[0]), b.map(|r| r[1]))
     }
 
-    /// Each range finite, min <= max, inside the gain's structural range
-    /// (`Gains::validate`), and the configured gains inside their ranges.
+    /// Each configured range finite, min <= max, inside the gain's structural
+    /// range (`Gains::validate`), and the configured gain inside it.
     pub fn validate(&self, start: &Gains) -> Result<(), LiveParamsConfigError> {
-        let ranges: [(&'static str, [f64; 2], bool, f64); 5] = [
-            ("sigma1", self.sigma1, false, 1e4),
-            ("sigma2", self.sigma2, false, 1e4),
-            ("k-n", self.k_n, false, 1e4),
-            ("k-y", self.k_y, false, 1e3),
-            ("k-s", self.k_s, true, 1e4),
-        ];
-        let starts = [start.sigma1, start.sigma2, start.k_n, start.k_y, start.k_s];
-        for ((field, [min, max], zero_ok, hi), value) in ranges.into_iter().zip(starts) {
-            let bound = if zero_ok { "need 0 <= min <= max <= 1e4" } else if hi == 1e3 { "need 0 < min <= max <= 1e3" } else { "need 0 < min <= max <= 1e4" };
-            let lo_ok = if zero_ok { min >= 0.0 } else { min > 0.0 };
-            if !(min.is_finite() && max.is_finite() && lo_ok && min <= max && max <= hi) {
-                return Err(LiveParamsConfigError::Bounds { field, min, max, bound });
+        for r in self.ranges(start) {
+            let (field, given, value, zero_ok, hi) = r;
+            let [min, max] = Self::range_or_default(&r);
+            if given.is_some() {
+                let bound = match (zero_ok, hi == 1e3) {
+                    (true, _) => "need 0 <= min <= max <= 1e4",
+                    (false, true) => "need 0 < min <= max <= 1e3",
+                    (false, false) => "need 0 < min <= max <= 1e4",
+                };
+                let lo_ok = if zero_ok { min >= 0.0 } else { min > 0.0 };
+                if !(min.is_finite() && max.is_finite() && lo_ok && min <= max && max <= hi) {
+                    return Err(LiveParamsConfigError::Bounds { field, min, max, bound });
+                }
             }
             if !(value >= min && value <= max) {
                 return Err(LiveParamsConfigError::StartOutside { field, value, min, max });
@@ -215,7 +211,7 @@ pub fn decide(
         return refuse(resp, param_status::BAD_REQUEST, PARAM_NO_FIELD, format_args!(
             "set_mask = {:#x} is invalid: a set needs at least one of bits 0-{}", req.set_mask, N_GAINS - 1));
     }
-    if !cfg.enabled {
+    if !cfg.enabled() {
         return refuse(resp, param_status::REJECTED, PARAM_NO_FIELD, format_args!(
             "live changes are disabled by the daemon config (live-params.enabled = false)"));
     }

@@ -267,11 +267,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     // The controller's config as it runs: the gains change with accepted live
     // changes, and a re-sync builds the fresh control law from this copy.
     let mut live_cfg = cfg.controller;
-    let mut param_service = if cfg.live_params.enabled {
-        Some(crate::params::ParamService::open(&node, &instance.params_service(), id, cfg.live_params, cfg.controller.gains)?)
-    } else {
-        None
-    };
+    // Always served: reads are always answered, changes only when enabled.
+    let mut param_service =
+        Some(crate::params::ParamService::open(&node, &instance.params_service(), id, cfg.live_params, cfg.controller.gains)?);
     let mut controller = Controller::new(cfg.controller)?;
     let mut shaper = crate::safety::CommandShaper::new(&cfg.safety, period_s)
         .map_err(|e| DaemonError::Ipc(rtarm_ipc::IpcError::Setup { what: "use the safety config".into(), detail: e.to_string() }))?;

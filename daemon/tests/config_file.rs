@@ -270,7 +270,7 @@ fn the_base_of_these_tests_is_valid() {
 fn unknown_top_level_key_is_refused() {
     Case::new().replace("\n[ipc]\n", "\nbogus = 1\n[ipc]\n").malformed(&[
         "bogus = 1",
-        "unknown field `bogus`, expected one of `ipc`, `timing`, `run`, `realtime`, `safety`, `checkpoint`, `test-hooks`, `controller`",
+        "unknown field `bogus`, expected one of `ipc`, `timing`, `run`, `realtime`, `safety`, `checkpoint`, `live-params`, `test-hooks`, `controller`",
     ]);
 }
 
@@ -1126,8 +1126,9 @@ fn controller_values_just_inside_their_bounds_are_accepted() {
                 .set("[controller.limits]", "max-rad", "[2.0, 2.0, 99.9]"),
         ),
         (
-            "gains at their upper bounds",
+            "gains at their upper bounds (live bounds left to their defaults around them)",
             Case::new()
+                .drop_section("[live-params]")
                 .set("[controller.gains]", "alpha", "1e4")
                 .set("[controller.gains]", "sigma1", "1e4")
                 .set("[controller.gains]", "sigma2", "1e4")
@@ -1168,4 +1169,41 @@ fn controller_values_just_inside_their_bounds_are_accepted() {
 #[test]
 fn controller_gamma0_null_space_information_in_kebab_case_is_accepted() {
     paper_phi_identity("null-space-information = 1e12").accepted();
+}
+
+// [live-params]: the bounds of live gain changes (rtarm_daemon::params).
+
+#[test]
+fn live_params_range_above_the_structural_bound_is_refused() {
+    Case::new()
+        .set("[live-params]", "k-y", "[0.05, 2000.0]")
+        .rejects("live-params.k-y = [0.05, 2000] is invalid: need 0 < min <= max <= 1e3");
+}
+
+#[test]
+fn live_params_range_with_min_above_max_is_refused() {
+    Case::new()
+        .set("[live-params]", "k-s", "[3.0, 1.0]")
+        .rejects("live-params.k-s = [3, 1] is invalid: need 0 <= min <= max <= 1e4");
+}
+
+#[test]
+fn live_params_range_excluding_the_configured_gain_is_refused() {
+    Case::new().set("[live-params]", "sigma1", "[5.0, 10.0]").rejects(
+        "controller.gains.sigma1 = 4 lies outside live-params.sigma1 = [5, 10]: the configured gain must be inside its live bounds",
+    );
+}
+
+#[test]
+fn live_params_of_wrong_length_or_unknown_key_are_refused() {
+    Case::new().set("[live-params]", "k-s", "[0.0, 1.0, 2.0]").malformed(&["k-s"]);
+    Case::new().after("[live-params]", "alpha = [0.5, 2.0]").malformed(&["unknown field `alpha`"]);
+}
+
+#[test]
+fn live_params_section_is_accepted_and_read() {
+    let cfg = Case::new().set("[live-params]", "enabled", "false").unset("[live-params]", "sigma1").accepted();
+    assert_eq!(cfg.live_params.enabled, Some(false));
+    assert_eq!(cfg.live_params.k_s, Some([0.0, 10.0]));
+    assert_eq!(cfg.live_params.sigma1, None, "left out: the default range");
 }

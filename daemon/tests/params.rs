@@ -29,8 +29,9 @@ fn get_reports_the_gains_in_effect_and_the_bounds() {
     assert_eq!(r.status, param_status::ACCEPTED);
     assert_eq!(r.request_seq, 7);
     assert_eq!(r.gains, [1.0, 4.0, 8.0, 8.0, 1.0, 2.0]);
-    assert_eq!(r.min, [1.0, 0.5, 0.5, 0.5, 0.05, 0.0]);
-    assert_eq!(r.max, [1.0, 40.0, 40.0, 100.0, 20.0, 20.0]);
+    // Defaults: a decade either way of the configured gain (k_s from 0).
+    assert_eq!(r.min, [1.0, 0.4, 0.8, 0.8, 0.1, 0.0]);
+    assert_eq!(r.max, [1.0, 40.0, 80.0, 80.0, 10.0, 20.0]);
     assert_eq!(r.reason_str(), "");
 }
 
@@ -108,7 +109,7 @@ fn malformed_requests_are_bad_requests() {
 
 #[test]
 fn disabled_service_refuses_changes_but_reads() {
-    let cfg = LiveParamsConfig { enabled: false, ..Default::default() };
+    let cfg = LiveParamsConfig { enabled: Some(false), ..Default::default() };
     assert_eq!(run(&request(param_op::GET, &[]), &cfg).0, Verdict::Read);
     let (v, r) = run(&request(param_op::SET, &[(gain::K_S, 1.0)]), &cfg);
     assert_eq!(v, Verdict::Refused);
@@ -117,26 +118,25 @@ fn disabled_service_refuses_changes_but_reads() {
 
 #[test]
 fn the_config_refuses_bad_ranges_and_a_start_outside_them() {
-    let bad = LiveParamsConfig { k_s: [3.0, 1.0], ..Default::default() };
+    let bad = LiveParamsConfig { k_s: Some([3.0, 1.0]), ..Default::default() };
     assert!(matches!(bad.validate(&Gains::PAPER), Err(LiveParamsConfigError::Bounds { field: "k-s", .. })));
-    let zero_sigma = LiveParamsConfig { sigma1: [0.0, 10.0], ..Default::default() };
+    let zero_sigma = LiveParamsConfig { sigma1: Some([0.0, 10.0]), ..Default::default() };
     let e = zero_sigma.validate(&Gains::PAPER).unwrap_err();
     assert_eq!(e.to_string(), "live-params.sigma1 = [0, 10] is invalid: need 0 < min <= max <= 1e4");
-    let narrow = LiveParamsConfig { k_s: [0.0, 1.0], ..Default::default() };
+    let narrow = LiveParamsConfig { k_s: Some([0.0, 1.0]), ..Default::default() };
     let e = narrow.validate(&Gains::PAPER).unwrap_err();
     assert_eq!(
         e.to_string(),
         "controller.gains.k-s = 2 lies outside live-params.k-s = [0, 1]: the configured gain must be inside its live bounds"
     );
     assert!(LiveParamsConfig::default().validate(&Gains::PAPER).is_ok());
-}
-
-#[test]
-fn the_daemon_config_names_the_live_params_field() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/config/daemon.toml")).unwrap();
-    let text = format!("{text}\n[live-params]\nk-y = [0.05, 2000.0]\n");
-    let e = rtarm_daemon::runtime::DaemonConfig::parse(&text, "daemon.toml").unwrap_err();
-    assert!(e.to_string().contains("live-params.k-y = [0.05, 2000] is invalid: need 0 < min <= max <= 1e3"), "{e}");
+    // Any valid static config is valid with the default live bounds, the
+    // structural extremes included.
+    let extreme = Gains { sigma1: 1e4, sigma2: 1e-3, k_n: 1e4, k_y: 1e3, k_s: 0.0, ..Gains::PAPER };
+    assert!(LiveParamsConfig::default().validate(&extreme).is_ok());
+    let (min, max) = LiveParamsConfig::default().bounds(&extreme);
+    assert_eq!(min[gain::SIGMA1..], [1e3, 1e-4, 1e3, 100.0, 0.0]);
+    assert_eq!(max[gain::SIGMA1..], [1e4, 1e-2, 1e4, 1e3, 10.0]);
 }
 
 #[test]
