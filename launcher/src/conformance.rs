@@ -13,16 +13,14 @@
 //! against which bound); [`Rule`s](check) are stated in the report.
 //!
 //! Phases, and what a failure costs the later ones:
-//! 1. start A: `services`, `startup`; then on the same driver `sequence`,
-//!    `reply-latency`, `torque-applied`, `stale-command`, `bad-command`
-//!    (`state-fields` audits every state of the run);
-//! 2. watchdog: `watchdog-safe-torque`, `watchdog-latch`, `latch-holds`,
-//!    `reset-clears` — on driver A if it is still in lockstep, else on a
-//!    fresh start;
-//! 3. `shutdown-command` — on the same driver if it is still in lockstep, else
-//!    on a fresh start;
-//! 4. start B: `shutdown-sigterm`;
-//! 5. `no-residue`.
+//! 1. start A: `services`, `startup`, then `sequence` and `reply-latency` on it;
+//! 2. `torque-applied`, `stale-command`, `bad-command`, then the watchdog
+//!    (`watchdog-safe-torque`, `watchdog-latch`, `latch-holds`,
+//!    `reset-clears`), then `shutdown-command`: each on the same driver while
+//!    it is in lockstep, else on a fresh start (a gap or a status bit is a
+//!    failed check, not a lost driver; no reply or an exit is);
+//! 3. start B: `shutdown-sigterm`;
+//! 4. `state-fields` (every state of every start) and `no-residue`.
 //!
 //! A driver that never started (A) is not started again: every later check
 //! fails as not run.
@@ -390,6 +388,14 @@ fn run_here(o: &ConformanceOptions) -> Report {
         report.verdict = "ERROR".into();
         return report;
     }
+    // One conformance run per machine at a time: two lockstep pairs on the
+    // same CPUs would only measure each other.
+    let waited_from = clock::now_ns();
+    let _turn = match MachineTurn::take() {
+        Ok(t) => t,
+        Err(e) => return fail_setup(report, e),
+    };
+    let waited_s = (clock::now_ns() - waited_from) as f64 / 1e9;
     // The private domain.
     let n = RUNS.fetch_add(1, Ordering::SeqCst);
     let tag = format!("{}_{n}", std::process::id());
@@ -446,7 +452,7 @@ fn run_here(o: &ConformanceOptions) -> Report {
         "the rtarm conformance controller (rtarm-launcher {}, iceoryx2 0.10) and docs/protocol.md: protocol version {}, \
          JointState {} B / TorqueCommand {} B, {} Hz (T = {} ms), timer pacing, {} lockstep ticks, watchdog deadline {} ms \
          + slack {} ms, latch after {} misses, startup timeout {} ms; plant config [timing] pacing timer, wake {}; \
-         controller thread {rt}",
+         controller thread {rt}{}",
         env!("CARGO_PKG_VERSION"),
         PROTOCOL_VERSION,
         std::mem::size_of::<JointState>(),
@@ -463,6 +469,7 @@ fn run_here(o: &ConformanceOptions) -> Report {
             WakeStrategy::Event => "event",
             WakeStrategy::SleepThenSpin => "sleep-then-spin",
         },
+        if waited_s >= 0.1 { format!("; waited {waited_s:.1} s for another conformance run to finish") } else { String::new() },
     );
 
     let mut ctx = ctx;
@@ -488,6 +495,43 @@ fn run_here(o: &ConformanceOptions) -> Report {
     };
     report.work_dir_kept = keep(temp_work, report.passed());
     report
+}
+
+/// An exclusive `flock` on `$TMPDIR/rtarm-conformance.lock`, held for a run
+/// (released when the file is closed).
+struct MachineTurn {
+    _lock: std::fs::File,
+}
+
+impl MachineTurn {
+    fn take() -> Result<Self, String> {
+        use std::os::unix::io::AsRawFd;
+        let path = std::env::temp_dir().join("rtarm-conformance.lock");
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        // SAFETY: flock on a file descriptor we own.
+        if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            tracing::info!(lock = %path.display(), "another conformance run is in progress; waiting for it");
+            loop {
+                // SAFETY: as above.
+                if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) } == 0 {
+                    break;
+                }
+                let e = std::io::Error::last_os_error();
+                if e.raw_os_error() != Some(libc::EINTR) {
+                    return Err(format!("cannot lock {}: {e}", path.display()));
+                }
+                if rtarm_ipc::shutdown::requested() {
+                    return Err("interrupted".into());
+                }
+            }
+        }
+        Ok(Self { _lock: f })
+    }
 }
 
 fn fail_setup(mut r: Report, e: String) -> Report {
@@ -1267,54 +1311,62 @@ fn usable(c: &mut Ctx, s: Option<Session>, label: &str) -> Result<Result<Session
 // ---------------------------------------------------------------------------
 // The phases.
 
+/// A phase after the first start: its label (the driver's log name on a
+/// restart), its body, and the checks it reports with their rules.
+type PhaseRow = (&'static str, fn(&mut Ctx, &mut Session) -> Result<Vec<Check>, Abort>, Vec<(&'static str, String)>);
+
 fn phases(c: &mut Ctx, out: &mut Vec<Check>) -> Result<(), Abort> {
     let a = start(c, "driver-a")?;
     out.push(a.services);
     out.push(a.startup);
     let never_started = a.session.is_none();
     let mut session = a.session;
-    let mut slot = Vec::new();
-    // Filled in after the run; placeholder position kept.
+    // state-fields goes here once every state has been seen.
     let fields_at = out.len();
-    if let Some(s) = session.as_mut().filter(|s| s.broken.is_none()) {
-        let (seq, lat) = phase_sequence(c, s)?;
-        slot.push(seq);
-        slot.push(lat);
-        slot.push(phase_torque(c, s)?);
-        slot.push(phase_stale(c, s)?);
-        slot.push(phase_bad(c, s)?);
-    } else {
-        let why = if never_started { "the driver never published a valid state 0" } else { "state 0 was not valid" };
-        slot.push(not_run(check::SEQUENCE, rule_sequence(c), why));
-        slot.push(not_run(check::REPLY_LATENCY, rule_latency(c), why));
-        slot.push(not_run(check::TORQUE_APPLIED, rule_torque(torque_ticks(c)), why));
-        slot.push(not_run(check::STALE_COMMAND, rule_stale(c), why));
-        slot.push(not_run(check::BAD_COMMAND, rule_bad(c), why));
+    match session.as_mut().filter(|s| s.broken.is_none()) {
+        Some(s) => {
+            let (seq, lat) = phase_sequence(c, s)?;
+            out.push(seq);
+            out.push(lat);
+        }
+        None => {
+            let why = if never_started { "the driver never published state 0" } else { "state 0 was not valid" };
+            out.push(not_run(check::SEQUENCE, rule_sequence(c), why));
+            out.push(not_run(check::REPLY_LATENCY, rule_latency(c), why));
+        }
     }
-    out.extend(slot);
-
-    // Watchdog.
+    // Each later phase on the same driver while it is in lockstep, else on a
+    // fresh start (a driver that never started is not started again).
+    let phases: [PhaseRow; 4] = [
+        ("driver-torque", |c, s| Ok(vec![phase_torque(c, s)?]), vec![(check::TORQUE_APPLIED, rule_torque(torque_ticks(c)))]),
+        ("driver-stale", |c, s| Ok(vec![phase_stale(c, s)?]), vec![(check::STALE_COMMAND, rule_stale(c))]),
+        ("driver-bad", |c, s| Ok(vec![phase_bad(c, s)?]), vec![(check::BAD_COMMAND, rule_bad(c))]),
+        (
+            "driver-watchdog",
+            phase_watchdog,
+            vec![
+                (check::WATCHDOG_SAFE_TORQUE, rule_watchdog(c)),
+                (check::WATCHDOG_LATCH, rule_latch(c)),
+                (check::LATCH_HOLDS, rule_latch_holds(c)),
+                (check::RESET_CLEARS, rule_reset(c)),
+            ],
+        ),
+    ];
+    for (label, phase, names) in phases {
+        let s = if never_started { Err("the driver never started".to_string()) } else { usable(c, session.take(), label)? };
+        match s {
+            Ok(mut s) => {
+                out.extend(phase(c, &mut s)?);
+                session = Some(s);
+            }
+            Err(why) => out.extend(names.into_iter().map(|(n, r)| not_run(n, r, &why))),
+        }
+    }
     if never_started {
         let why = "the driver never started";
-        out.push(not_run(check::WATCHDOG_SAFE_TORQUE, rule_watchdog(c), why));
-        out.push(not_run(check::WATCHDOG_LATCH, rule_latch(c), why));
-        out.push(not_run(check::LATCH_HOLDS, rule_latch_holds(c), why));
-        out.push(not_run(check::RESET_CLEARS, rule_reset(c), why));
         out.push(not_run(check::SHUTDOWN_COMMAND, rule_shutdown_command(), why));
         out.push(not_run(check::SHUTDOWN_SIGTERM, rule_sigterm(), why));
     } else {
-        match usable(c, session.take(), "driver-watchdog")? {
-            Ok(mut s) => {
-                out.extend(phase_watchdog(c, &mut s)?);
-                session = Some(s);
-            }
-            Err(why) => {
-                out.push(not_run(check::WATCHDOG_SAFE_TORQUE, rule_watchdog(c), &why));
-                out.push(not_run(check::WATCHDOG_LATCH, rule_latch(c), &why));
-                out.push(not_run(check::LATCH_HOLDS, rule_latch_holds(c), &why));
-                out.push(not_run(check::RESET_CLEARS, rule_reset(c), &why));
-            }
-        }
         match usable(c, session.take(), "driver-shutdown")? {
             Ok(s) => out.push(phase_shutdown_command(c, s)?),
             Err(why) => out.push(not_run(check::SHUTDOWN_COMMAND, rule_shutdown_command(), &why)),
@@ -1416,9 +1468,6 @@ fn phase_sequence(c: &mut Ctx, s: &mut Session) -> Result<(Check, Check), Abort>
                 break;
             }
         }
-    }
-    if count > 0 && s.broken.is_none() {
-        s.broken = Some("the sequence was not in lockstep".into());
     }
     let seq = if count == 0 {
         with(

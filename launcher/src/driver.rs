@@ -13,7 +13,9 @@
 //!   ([`ENV_WATCHDOG_DEADLINE_MS`], [`ENV_WATCHDOG_LATCH_AFTER_MISSES`]); a
 //!   hardware driver may ignore the file and use only these;
 //! * it runs `sh -c CMD` in its own process group, in the launcher's working
-//!   directory, stdin from /dev/null, stdout and stderr to `<name>.log`;
+//!   directory, stdin from /dev/null, stdout and stderr to `<name>.log`, as a
+//!   plain SCHED_OTHER process on every CPU (whatever the starting thread's
+//!   real-time setup);
 //! * it stops it with SIGTERM ([`Driver::terminate`]), a bounded wait, then
 //!   SIGKILL to the whole group. Once the driver's first process has exited,
 //!   whatever it left running in its group is killed.
@@ -166,6 +168,23 @@ impl Driver {
             }
         };
         cmd.envs(env).stdin(Stdio::null()).stdout(log).stderr(log2).process_group(0);
+        // A driver starts as a plain process whatever thread starts it (the
+        // conformance controller runs SCHED_FIFO on a pinned CPU): its own
+        // real-time setup, if any, is its business.
+        // SAFETY: between fork and exec only async-signal-safe calls
+        // (sched_setscheduler, sched_setaffinity) on the child itself.
+        unsafe {
+            cmd.pre_exec(|| {
+                let param = libc::sched_param { sched_priority: 0 };
+                libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+                let mut all: libc::cpu_set_t = std::mem::zeroed();
+                for cpu in 0..libc::CPU_SETSIZE as usize {
+                    libc::CPU_SET(cpu, &mut all);
+                }
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &all);
+                Ok(())
+            });
+        }
         let command = program.describe();
         let child = cmd.spawn().map_err(|source| DriverError::Spawn { command: command.clone(), source })?;
         tracing::info!(pid = child.id(), command = %command, log = %log_path.display(), "driver started");
@@ -352,6 +371,28 @@ mod tests {
         assert!(log.contains("own-group"), "own process group: {log}");
         let back = PlantSimConfig::load(&cfg_path).expect("the written config is a valid plant-sim config");
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn a_driver_started_from_a_real_time_thread_is_a_plain_process() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = config(dir.path());
+        let d = dir.path().to_path_buf();
+        let policy = std::thread::spawn(move || {
+            let r = rtarm_ipc::rt::apply(&rtarm_ipc::RealtimeConfig { lock_memory: false, prefault_stack_kib: 0, ..rtarm_ipc::RealtimeConfig::fifo(10, Some(0)) });
+            let program = DriverProgram::Shell("cat /proc/self/stat | cut -d' ' -f41; grep Cpus_allowed_list /proc/self/status".into());
+            let mut drv = Driver::start(&program, &cfg, &d, "plain").unwrap();
+            drv.wait_timeout(Duration::from_secs(10)).unwrap().expect("exits");
+            (r.flags & rtarm_ipc::rt::rt_flags::FIFO != 0, std::fs::read_to_string(drv.log_path()).unwrap())
+        })
+        .join()
+        .unwrap();
+        let (was_fifo, log) = policy;
+        // Field 41 of /proc/<pid>/stat is the policy: 0 SCHED_OTHER.
+        assert_eq!(log.lines().next(), Some("0"), "{log}");
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let all = if n == 1 { "0".to_string() } else { format!("0-{}", n - 1) };
+        assert!(log.contains(&format!("Cpus_allowed_list:\t{all}")), "{log} (starter FIFO: {was_fifo})");
     }
 
     #[test]
