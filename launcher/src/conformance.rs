@@ -625,7 +625,7 @@ fn rule_services(c: &Ctx) -> String {
         "the driver creates {} ({}) and {} ({}) with the contract's type name, size, alignment and settings \
          (buffer 8, history 1, safe overflow, 1 publisher / 4 subscribers, 8 nodes, 2 borrowed samples) and the \
          state-ready event (2 notifiers, 4 listeners, 8 nodes) within the startup timeout; ours open with our types and \
-         settings; its publisher and subscriber are connected and state 0 is notified on state-ready",
+         settings; its publisher and subscriber are connected and state 0 is notified on state-ready (within 100 ms of its arrival)",
         c.instance.state_service(),
         type_name::<JointState>(),
         c.instance.command_service(),
@@ -1113,7 +1113,12 @@ fn start(c: &mut Ctx, label: &str) -> Result<Start, Abort> {
 
     // 3. State 0 within the startup timeout.
     let first = s.recv_until(&mut c.audit, subscribed + c.startup_ns)?;
-    let notified = probe.1.try_wait(|_| {}).unwrap_or(0);
+    // The sample can be seen a moment before its notification is sent: give
+    // the notification 100 ms once the state is there.
+    let notified = match (&first, probe.1.try_wait(|_| {}).unwrap_or(0)) {
+        (Got::State(..), 0) => probe.1.timed_wait(|_| {}, Duration::from_millis(100)).unwrap_or(0),
+        (_, n) => n,
+    };
     drop(probe);
     let (m, at) = match first {
         Got::State(m, at) => (m, at),
@@ -1163,7 +1168,7 @@ fn start(c: &mut Ctx, label: &str) -> Result<Start, Abort> {
         make(check::STARTUP, false, ru.clone(), format!("state 0 after {after_ms:.1} ms: {}", wrong.join("; ")))
     };
     if notified == 0 {
-        problems.push(format!("no notification on {} for state 0", c.instance.state_event()));
+        problems.push(format!("no notification on {} within 100 ms of state 0", c.instance.state_event()));
     }
     if s.states.publishers() == 0 {
         problems.push(format!("no publisher connected to {state_service}"));
