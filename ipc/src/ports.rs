@@ -288,6 +288,41 @@ const MIN_EVENT_WAIT_US: u64 = 20;
 /// Longest single block in an event wait, so that a shutdown request is seen promptly.
 const EVENT_SLICE: Duration = Duration::from_millis(10);
 
+/// Near a deadline the event wait gives way to polling with precise
+/// `clock_nanosleep` steps of this length.
+const NEAR_DEADLINE_POLL_NS: u64 = 50_000;
+
+/// How late a timed event wait can return, measured once per process
+/// ([`measure_event_overshoot`]); 0 until measured. iceoryx2's event is a unix
+/// datagram socket whose timeout (`SO_RCVTIMEO`) the kernel rounds up to whole
+/// jiffies: a 20 µs wait takes up to two jiffies (8 ms at HZ = 250, 20 ms at
+/// HZ = 100). A wait that ends near a deadline would overshoot it by that much,
+/// so [`Inbox::recv_until`] waits on the event only until `overshoot` before
+/// the deadline and polls the rest.
+static EVENT_OVERSHOOT_NS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The largest overshoot of three 20 µs timed waits on `listener` (an event
+/// that arrives meanwhile only shortens one), plus a 1 ms guard. Runs once per
+/// process, when the first event inbox opens (outside any control tick).
+fn measure_event_overshoot(listener: &Listener<ipc::Service>) {
+    use std::sync::atomic::Ordering;
+    if EVENT_OVERSHOOT_NS.load(Ordering::Relaxed) != 0 {
+        return;
+    }
+    let mut worst = 0u64;
+    for _ in 0..3 {
+        let t0 = clock::now_ns();
+        let _ = listener.timed_wait(|_| {}, Duration::from_micros(MIN_EVENT_WAIT_US));
+        worst = worst.max(clock::now_ns().saturating_sub(t0));
+    }
+    EVENT_OVERSHOOT_NS.store(worst + 1_000_000, Ordering::Relaxed);
+}
+
+/// The measured overshoot of a timed event wait (0 before any event inbox opened).
+pub fn event_wait_overshoot_ns() -> u64 {
+    EVENT_OVERSHOOT_NS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
 impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
     pub fn open(
         node: &Node,
@@ -307,6 +342,7 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
             (Some(ev), WakeStrategy::Event) => {
                 let f = open_event(node, ev)?;
                 let l = f.listener_builder().create().map_err(setup(format!("create a listener on {ev:?}")))?;
+                measure_event_overshoot(&l);
                 (Some(l), Some(f))
             }
             (Some(ev), _) => {
@@ -354,7 +390,16 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
                     // the timeout into SO_RCVTIMEO, where a value that truncates to
                     // 0 µs means "wait forever" (seen: a plant watchdog stuck until
                     // the next command). At least 20 µs, whole microseconds.
-                    let remaining_us = ((deadline_ns - now) / 1000).max(MIN_EVENT_WAIT_US);
+                    // Wait on the event only while the wait cannot overshoot the
+                    // deadline (jiffy-rounded timeout, see EVENT_OVERSHOOT_NS);
+                    // poll the last stretch with precise sleeps.
+                    let remaining = deadline_ns - now;
+                    let overshoot = event_wait_overshoot_ns();
+                    if remaining <= overshoot {
+                        clock::sleep_until_ns((now + NEAR_DEADLINE_POLL_NS).min(deadline_ns));
+                        continue;
+                    }
+                    let remaining_us = ((remaining - overshoot) / 1000).max(MIN_EVENT_WAIT_US);
                     let slice = Duration::from_micros(remaining_us).min(EVENT_SLICE);
                     match listener.timed_wait(|_| {}, slice) {
                         Ok(_) => {}
