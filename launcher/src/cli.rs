@@ -617,10 +617,9 @@ struct ConformanceArgs {
     /// No SCHED_FIFO, neither for the driver (its [realtime]) nor for the measuring thread.
     #[arg(long)]
     no_realtime: bool,
-    /// [timing] wake of the generated plant config (how rtarm-plant-sim waits for commands;
-    /// other drivers may ignore it). With `event` plant-sim's watchdog fires up to 3 kernel
-    /// jiffies late.
-    #[arg(long, value_enum, default_value = "sleep-then-spin")]
+    /// [timing] wake of the generated plant config: how rtarm-plant-sim waits for commands
+    /// (other drivers may ignore it). Default: event, as `rtarm run` sets it in timer pacing.
+    #[arg(long, value_enum, default_value = "event")]
     driver_wake: WakeArg,
 }
 

@@ -107,10 +107,8 @@ pub struct ConformanceOptions {
     /// where the machine does not permit it.
     pub realtime: bool,
     /// `[timing] wake` of the generated config: how `rtarm-plant-sim` (and a
-    /// driver built on `rtarm_ipc`) waits for our commands. Default
-    /// `sleep-then-spin`: its watchdog then fires on time. With `event` the
-    /// wait is a socket timeout, rounded up to the kernel's jiffies (4 ms at
-    /// HZ = 250), and the watchdog fires up to 12 ms late.
+    /// driver built on `rtarm_ipc`) waits for our commands. Default `event`,
+    /// as `rtarm run` configures the plant in timer pacing (no spinning).
     pub driver_wake: WakeStrategy,
 }
 
@@ -127,7 +125,7 @@ impl ConformanceOptions {
             work_dir: None,
             scenario: None,
             realtime: true,
-            driver_wake: WakeStrategy::SleepThenSpin,
+            driver_wake: crate::ipc_run::default_wake(rtarm_ipc::Pacing::Timer).1,
         }
     }
 }
