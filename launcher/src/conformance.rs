@@ -1911,9 +1911,29 @@ fn phase_shutdown_command(c: &mut Ctx, mut s: Session) -> Result<Check, Abort> {
     let exit = s.driver.wait_timeout(remaining)?;
     let exited_ms = Ctx::ms(clock::now_ns() - sent);
     let mut parts = Vec::new();
+    let pass = judge_stop(&s, last, others, exit, sent, exited_ms, &format!("after the command for state {k}"), "after the command (stopped with SIGTERM/SIGKILL)", &mut parts);
+    let clean = matches!(exit, Some(st) if st.success());
+    end(c, s, clean.then_some("the shutdown-command stop"))?;
+    Ok(with(make(check::SHUTDOWN_COMMAND, pass, rule, parts.join("; ")), &[("exit_ms", exited_ms)]))
+}
+
+/// The verdict on a stop that began at `since` (ns): a SHUTDOWN state came,
+/// and the driver exited 0, within the limit. Describes both into `parts`.
+#[allow(clippy::too_many_arguments)]
+fn judge_stop(
+    s: &Session,
+    last: Option<(JointState, u64)>,
+    others: u64,
+    exit: Option<std::process::ExitStatus>,
+    since: u64,
+    exited_ms: f64,
+    state_when: &str,
+    still_running_when: &str,
+    parts: &mut Vec<String>,
+) -> bool {
     let mut pass = true;
     match last {
-        Some((m, at)) => parts.push(format!("SHUTDOWN state {} (status {:#x}) {:.2} ms after the command for state {k}", m.header.seq, m.status, Ctx::ms(at - sent))),
+        Some((m, at)) => parts.push(format!("SHUTDOWN state {} (status {:#x}) {:.2} ms {state_when}", m.header.seq, m.status, Ctx::ms(at - since))),
         None => {
             pass = false;
             parts.push(format!("no state with the SHUTDOWN bit within {SHUTDOWN_LIMIT_MS} ms"));
@@ -1930,12 +1950,10 @@ fn phase_shutdown_command(c: &mut Ctx, mut s: Session) -> Result<Check, Abort> {
         }
         None => {
             pass = false;
-            parts.push(format!("still running {SHUTDOWN_LIMIT_MS} ms after the command (stopped with SIGTERM/SIGKILL)"));
+            parts.push(format!("still running {SHUTDOWN_LIMIT_MS} ms {still_running_when}"));
         }
     }
-    let clean = matches!(exit, Some(st) if st.success());
-    end(c, s, clean.then_some("the shutdown-command stop"))?;
-    Ok(with(make(check::SHUTDOWN_COMMAND, pass, rule, parts.join("; ")), &[("exit_ms", exited_ms)]))
+    pass
 }
 
 /// Waits for the state with the SHUTDOWN bit until `limit`; with `answer`,
@@ -1989,28 +2007,7 @@ fn phase_sigterm(c: &mut Ctx) -> Result<Check, Abort> {
     let exit = s.driver.wait_timeout(remaining)?;
     let exited_ms = Ctx::ms(clock::now_ns() - signalled);
     let mut parts = vec![format!("SIGTERM at state {k}")];
-    let mut pass = true;
-    match last {
-        Some((m, at)) => parts.push(format!("SHUTDOWN state {} (status {:#x}) after {:.2} ms", m.header.seq, m.status, Ctx::ms(at - signalled))),
-        None => {
-            pass = false;
-            parts.push(format!("no state with the SHUTDOWN bit within {SHUTDOWN_LIMIT_MS} ms"));
-        }
-    }
-    if others > 0 {
-        parts.push(format!("{others} states without SHUTDOWN before it"));
-    }
-    match exit {
-        Some(st) if st.success() => parts.push(format!("exit 0 after {exited_ms:.1} ms")),
-        Some(st) => {
-            pass = false;
-            parts.push(format!("exited with {st}; {}", tail(&s.driver)));
-        }
-        None => {
-            pass = false;
-            parts.push(format!("still running {SHUTDOWN_LIMIT_MS} ms after SIGTERM (killed)"));
-        }
-    }
+    let pass = judge_stop(&s, last, others, exit, signalled, exited_ms, "after SIGTERM", "after SIGTERM (killed)", &mut parts);
     let clean = matches!(exit, Some(st) if st.success());
     end(c, s, clean.then_some("the SIGTERM stop"))?;
     Ok(with(make(check::SHUTDOWN_SIGTERM, pass, rule, parts.join("; ")), &[("exit_ms", exited_ms)]))

@@ -223,10 +223,24 @@ pub fn record_run(
     plant_cfg: &rtarm_plant_sim::config::PlantSimConfig,
     daemon_wrapper: &[&str],
 ) -> Recorded {
+    let (_, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    record_run_with(d, daemon_cfg, daemon_wrapper, std::time::Duration::from_secs(10), || spawn(d, &plant_bin, "plant", plant_cfg))
+}
+
+/// [`record_run`] with any plant: `start_plant` starts it (after the recorder
+/// subscribed, before the daemon); `quiet` is the longest wait for the next
+/// telemetry message.
+pub fn record_run_with(
+    d: &Domain,
+    daemon_cfg: &rtarm_daemon::runtime::DaemonConfig,
+    daemon_wrapper: &[&str],
+    quiet: std::time::Duration,
+    start_plant: impl FnOnce() -> Proc,
+) -> Recorded {
     use rtarm_ipc::{Inbox, PubSubSettings, Received, WakeStrategy};
-    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
     let instance = rtarm_protocol::Instance::new(&d.instance).unwrap();
-    let node = rtarm_ipc::open_node(&d.ipc(), "test-recorder").unwrap();
+    let node = rtarm_ipc::open_node(&daemon_cfg.ipc, "test-recorder").unwrap();
     let inbox = Inbox::<rtarm_protocol::Telemetry>::open(
         &node,
         &instance.telemetry_service(),
@@ -236,19 +250,23 @@ pub fn record_run(
         0,
     )
     .unwrap();
-    let mut plant = spawn(d, &plant_bin, "plant", plant_cfg);
+    let mut plant = start_plant();
     let mut daemon = spawn_wrapped(d, daemon_wrapper, &daemon_bin, "daemon", daemon_cfg);
     let mut frames = Vec::new();
     let mut tel = Some(inbox);
     while let Some(inbox) = &tel {
-        match inbox.recv_until(rtarm_ipc::clock::now_ns() + 10_000_000_000, None).unwrap() {
+        match inbox.recv_until(rtarm_ipc::clock::now_ns() + quiet.as_nanos() as u64, None).unwrap() {
             Received::Message(m) => {
                 frames.push(m);
                 if m.flags & rtarm_protocol::telemetry_flags::FINAL != 0 {
                     tel = None;
                 }
             }
-            other => panic!("no telemetry within 10 s ({other:?}); daemon log:\n{}", daemon.log_text()),
+            other => panic!(
+                "no telemetry within {quiet:?} ({other:?}); daemon log:\n{}\nplant log:\n{}",
+                daemon.log_text(),
+                plant.log_text()
+            ),
         }
     }
     let ds = daemon.wait(std::time::Duration::from_secs(10));

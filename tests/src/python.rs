@@ -175,52 +175,15 @@ pub fn spawn_python_plant_file(d: &Domain, name: &str, cfg_path: &Path, args: &[
     Proc { child, log }
 }
 
-/// [`crate::record_run`] with the Python driver as the plant: starts it (with
-/// `plant_args`) and the daemon, records telemetry until the FINAL message,
-/// waits for both, cleans the domain and checks it for residue.
+/// [`crate::record_run`] with the Python driver as the plant (started with
+/// `plant_args`); 20 s of telemetry silence at most.
 pub fn record_python_run(
     d: &Domain,
     daemon_cfg: &rtarm_daemon::runtime::DaemonConfig,
     plant_cfg: &rtarm_plant_sim::config::PlantSimConfig,
     plant_args: &[&str],
 ) -> Recorded {
-    use rtarm_ipc::{Inbox, PubSubSettings, Received, WakeStrategy};
-    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
-    let instance = rtarm_protocol::Instance::new(&d.instance).unwrap();
-    let node = rtarm_ipc::open_node(&daemon_cfg.ipc, "test-recorder").unwrap();
-    let inbox = Inbox::<rtarm_protocol::Telemetry>::open(
-        &node,
-        &instance.telemetry_service(),
-        None,
-        PubSubSettings::TELEMETRY,
-        WakeStrategy::Event,
-        0,
-    )
-    .unwrap();
-    let mut plant = spawn_python_plant(d, "plant", plant_cfg, plant_args);
-    let mut daemon = crate::spawn(d, &daemon_bin, "daemon", daemon_cfg);
-    let mut frames = Vec::new();
-    let mut tel = Some(inbox);
-    while let Some(inbox) = &tel {
-        match inbox.recv_until(rtarm_ipc::clock::now_ns() + 20_000_000_000, None).unwrap() {
-            Received::Message(m) => {
-                frames.push(m);
-                if m.flags & rtarm_protocol::telemetry_flags::FINAL != 0 {
-                    tel = None;
-                }
-            }
-            other => panic!(
-                "no telemetry within 20 s ({other:?}); daemon log:\n{}\nplant log:\n{}",
-                daemon.log_text(),
-                plant.log_text()
-            ),
-        }
-    }
-    let ds = daemon.wait(std::time::Duration::from_secs(10));
-    let ps = plant.wait(std::time::Duration::from_secs(10));
-    let r = Recorded { frames, daemon: ds, plant: ps, daemon_log: daemon.log_text(), plant_log: plant.log_text() };
-    drop((daemon, plant, node));
-    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
-    d.assert_no_residue();
-    r
+    crate::record_run_with(d, daemon_cfg, &[], std::time::Duration::from_secs(20), || {
+        spawn_python_plant(d, "plant", plant_cfg, plant_args)
+    })
 }
