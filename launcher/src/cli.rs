@@ -451,6 +451,8 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         daemon_exit: run.daemon_status.to_string(),
         plant_exit: run.plant_status.to_string(),
         telemetry_log: "telemetry.rtlog".to_string(),
+        plant_driver: opts.plant_cmd.clone().unwrap_or_else(|| "rtarm-plant-sim".to_string()),
+        gains: summary::gains_in_effect(&run.frames),
     };
     Ok((trace, ipc))
 }
@@ -463,6 +465,9 @@ fn fault_name(code: u32) -> &'static str {
         PEER_TIMEOUT => "plant timeout",
         BAD_SEQUENCE => "state out of sequence",
         PLANT_FAULT => "plant fault",
+        BAD_VALUE => "implausible state value",
+        COMM_LOST => "plant latched communication lost",
+        JOINT_GUARD => "joint-limit guard",
         _ => "unknown",
     }
 }

@@ -98,6 +98,53 @@ pub struct IpcSummary {
     pub plant_exit: String,
     /// Telemetry log file (relative to the output directory).
     pub telemetry_log: String,
+    /// The plant: `rtarm-plant-sim`, or the `--plant-cmd` driver command.
+    #[serde(default)]
+    pub plant_driver: String,
+    /// Gains at the first tick and after every accepted live change
+    /// (`rtarm param set`), from the telemetry's `gains` and `param_revision`.
+    #[serde(default)]
+    pub gains: Vec<GainsInEffect>,
+}
+
+/// The gains in effect from one tick on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GainsInEffect {
+    /// Telemetry sequence number and controller time from which they apply.
+    pub from_seq: u64,
+    pub from_t_s: f64,
+    /// Accepted live changes before this tick.
+    pub revision: u32,
+    pub alpha: f64,
+    pub sigma1: f64,
+    pub sigma2: f64,
+    pub k_n: f64,
+    pub k_y: f64,
+    pub k_s: f64,
+}
+
+/// The entries of [`IpcSummary::gains`]: the first control tick's gains and
+/// every tick at which the revision count steps (stop records are skipped).
+pub fn gains_in_effect(frames: &[rtarm_protocol::Telemetry]) -> Vec<GainsInEffect> {
+    let mut out: Vec<GainsInEffect> = Vec::new();
+    for f in frames.iter().filter(|f| f.flags & rtarm_protocol::telemetry_flags::SAFE_COMMAND == 0) {
+        if out.last().is_some_and(|g| g.revision == f.param_revision) {
+            continue;
+        }
+        let g = f.gains;
+        out.push(GainsInEffect {
+            from_seq: f.header.seq,
+            from_t_s: f.t_s,
+            revision: f.param_revision,
+            alpha: g[0],
+            sigma1: g[1],
+            sigma2: g[2],
+            k_n: g[3],
+            k_y: g[4],
+            k_s: g[5],
+        });
+    }
+    out
 }
 
 /// Running min / max / mean of a scalar.

@@ -213,6 +213,15 @@ fn short_ks2_run_writes_a_sensible_summary_and_all_figures() {
     // Two processes over IPC: their configs, logs and the telemetry log are kept.
     assert_eq!(s["ipc"]["pacing"], "fast");
     assert_eq!(s["ipc"]["telemetry_gaps"], 0);
+    assert_eq!(s["ipc"]["plant_driver"], "rtarm-plant-sim");
+    // No live change: one entry, the configured (paper) gains from tick 0.
+    let g = s["ipc"]["gains"].as_array().expect("ipc.gains");
+    assert_eq!(g.len(), 1, "{g:?}");
+    assert_eq!((g[0]["from_seq"].as_u64(), g[0]["revision"].as_u64()), (Some(0), Some(0)));
+    assert_eq!(
+        ["alpha", "sigma1", "sigma2", "k_n", "k_y", "k_s"].map(|k| g[0][k].as_f64().unwrap()),
+        [1.0, 4.0, 8.0, 8.0, 1.0, 2.0]
+    );
     for file in ["daemon.toml", "plant.toml", "daemon.log", "plant.log", "telemetry.rtlog"] {
         assert!(dir.join(file).is_file(), "{file} missing");
     }

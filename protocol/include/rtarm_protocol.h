@@ -664,7 +664,8 @@ typedef struct rtarm_ParamResponse {
     uint32_t revision;
     uint32_t _reserved;
     /**
-     * First controller tick that runs with `gains`.
+     * The controller's count of control ticks from which `gains` apply (the
+     * telemetry sequence number too, until the first fault record).
      */
     uint64_t effective_tick;
     /**

@@ -95,7 +95,8 @@ pub struct ParamResponse {
     /// Accepted changes since the controller started (after this request).
     pub revision: u32,
     pub _reserved: u32,
-    /// First controller tick that runs with `gains`.
+    /// The controller's count of control ticks from which `gains` apply (the
+    /// telemetry sequence number too, until the first fault record).
     pub effective_tick: u64,
     /// Gains in effect (after an accepted change, the new ones).
     pub gains: [f64; N_GAINS],
