@@ -46,10 +46,25 @@ pub struct DaemonConfig {
     /// (absent: enabled, default bounds; see [`crate::params`]).
     #[serde(default)]
     pub live_params: crate::params::LiveParamsConfig,
+    /// What the daemon does when the plant announces its shutdown: `stop`
+    /// (end the run, the default: a simulation ends with its plant) or `hold`
+    /// (hold the safe state and re-sync when a plant comes back, as a service
+    /// does while its driver is restarted).
+    #[serde(default)]
+    pub on_plant_shutdown: PlantShutdownPolicy,
     /// Fault injection for tests of the timing machinery. Never set in production.
     #[serde(default, skip_serializing_if = "TestHooks::is_off")]
     pub test_hooks: TestHooks,
     pub controller: ControllerConfig,
+}
+
+/// `on-plant-shutdown`: see [`DaemonConfig::on_plant_shutdown`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantShutdownPolicy {
+    #[default]
+    Stop,
+    Hold,
 }
 
 /// `[test-hooks]`: makes one tick artificially late, to test the overrun policy.
@@ -356,8 +371,12 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     // (a SAFE_COMMAND message, not a tick), answered with the safe command.
     macro_rules! record_fault {
         ($code:expr, $state:expr, $hold:expr) => {{
-            let st: &JointState = $state;
             faults = faults.saturating_add(1);
+            record_fault!(@record $code, $state, $hold)
+        }};
+        // A safe stop that is not a fault (the plant shut down, on-plant-shutdown = hold).
+        (@record $code:expr, $state:expr, $hold:expr) => {{
+            let st: &JointState = $state;
             if $hold {
                 holding = true;
             }
@@ -391,7 +410,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             // Logged too, at most once a second (a flood of bad messages must not
             // become a flood of log lines); telemetry has every one.
             let now = clock::now_ns();
-            if now >= next_fault_log {
+            if now >= next_fault_log && $code != fault_code::NONE {
                 tracing::warn!(fault = $code, state_seq = st.header.seq, faults, holding, "fault detected; safe command sent");
                 next_fault_log = now + 1_000_000_000;
             }
@@ -464,7 +483,15 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
         if state.status & state_status::SHUTDOWN != 0 {
             last_state = state;
-            break DaemonEnd::PlantShutdown;
+            if cfg.on_plant_shutdown == PlantShutdownPolicy::Stop {
+                break DaemonEnd::PlantShutdown;
+            }
+            // Hold the safe state until a plant (a new session) comes back.
+            if !holding {
+                record_fault!(@record fault_code::NONE, &state, true);
+                tracing::info!(state_seq = h.seq, session = state.session, "the plant shut down: holding the safe state until a plant comes back");
+            }
+            continue;
         }
         if state.status & state_status::PLANT_FAULT != 0 {
             last_state = state;

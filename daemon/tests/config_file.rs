@@ -270,7 +270,7 @@ fn the_base_of_these_tests_is_valid() {
 fn unknown_top_level_key_is_refused() {
     Case::new().replace("\n[ipc]\n", "\nbogus = 1\n[ipc]\n").malformed(&[
         "bogus = 1",
-        "unknown field `bogus`, expected one of `ipc`, `timing`, `run`, `realtime`, `safety`, `checkpoint`, `live-params`, `test-hooks`, `controller`",
+        "unknown field `bogus`, expected one of `ipc`, `timing`, `run`, `realtime`, `safety`, `checkpoint`, `live-params`, `on-plant-shutdown`, `test-hooks`, `controller`",
     ]);
 }
 
@@ -1206,4 +1206,9 @@ fn live_params_section_is_accepted_and_read() {
     assert_eq!(cfg.live_params.enabled, Some(false));
     assert_eq!(cfg.live_params.k_s, Some([0.0, 10.0]));
     assert_eq!(cfg.live_params.sigma1, None, "left out: the default range");
+}
+
+#[test]
+fn on_plant_shutdown_of_unknown_value_is_refused() {
+    Case::new().replace("on-plant-shutdown = \"hold\"\n", "on-plant-shutdown = \"pause\"\n").malformed(&["unknown variant `pause`", "`stop`, `hold`"]);
 }

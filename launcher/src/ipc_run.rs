@@ -89,6 +89,7 @@ pub fn daemon_config(s: &Scenario, o: &IpcRunOptions) -> DaemonConfig {
         safety: Default::default(),
         checkpoint: None,
         live_params: Default::default(),
+        on_plant_shutdown: Default::default(),
         test_hooks: Default::default(),
         controller: s.controller,
     }

@@ -150,6 +150,8 @@ fn units_carry_the_real_time_and_shared_memory_settings_and_match_the_configs() 
     // (the daemon's hold loop: peer-timeout-ms; the plant: its watchdog deadline).
     assert!(seconds(daemon.get("Service", "WatchdogSec")) > 2.0 * dc.timing.peer_timeout_ms as f64 / 1e3);
     assert!(seconds(plant.get("Service", "WatchdogSec")) > 2.0 * pc.watchdog.deadline_ms / 1e3);
+    // The deployed daemon outlives its plant: it holds and re-syncs (tests/tests/plant_restart.rs).
+    assert_eq!(dc.on_plant_shutdown, rtarm_daemon::runtime::PlantShutdownPolicy::Hold);
     // A clean exit without a stop request (the peer stopped) restarts.
     daemon.expect("Service", "RestartForceExitStatus", "0");
     plant.expect("Service", "RestartForceExitStatus", "0");
