@@ -1210,5 +1210,5 @@ fn live_params_section_is_accepted_and_read() {
 
 #[test]
 fn on_plant_shutdown_of_unknown_value_is_refused() {
-    Case::new().replace("on-plant-shutdown = \"hold\"\n", "on-plant-shutdown = \"pause\"\n").malformed(&["unknown variant `pause`", "`stop`, `hold`"]);
+    Case::new().replace("on-plant-shutdown = \"hold\"\n", "on-plant-shutdown = \"pause\"\n").malformed(&["unknown variant `pause`, expected `stop` or `hold`"]);
 }
