@@ -1194,11 +1194,14 @@ def _loop(cfg, ports, my_id, version, period_ns, period_s, pacing, wake, margin_
 
     log("info", "plant watchdog and validation counters", **counters)
     # The plant's last state (the last good one) says that it stops. Before the
-    # plant exits the controller must have read it: wait for the controller's
-    # last command or for the controller to leave (docs/protocol.md, Shutdown).
-    publish(seq + 1, SHUTDOWN | final_status, state)
+    # plant exits the controller must have read it: wait for a command that
+    # answers it (a holding controller's safe command) or the controller's last
+    # command, or for the controller to leave (docs/protocol.md, Shutdown).
+    last_seq = seq + 1
+    publish(last_seq, SHUTDOWN | final_status, state)
     if not controller_done:
-        peer = wait_for_last(ports, cfg["peer_timeout_ms"] * 1_000_000, lambda c: c.flags & FLAG_SHUTDOWN)
+        peer = wait_for_last(ports, cfg["peer_timeout_ms"] * 1_000_000,
+                             lambda c: (c.flags & FLAG_SHUTDOWN) or c.state_seq == last_seq)
         if peer == "timeout":
             log("warn", "the controller neither acknowledged the plant's shutdown nor left",
                 timeout_ms=cfg["peer_timeout_ms"])

@@ -309,11 +309,15 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     tracing::info!(?counters, "plant watchdog and validation counters");
 
     // The plant's last state (the last good one) says that it stops. Before the
-    // plant exits, the controller must have read it: wait for the controller's
-    // last command or for the controller to leave (docs/protocol.md, Shutdown).
-    publish(seq + 1, state_status::SHUTDOWN | final_status, &state)?;
+    // plant exits, the controller must have read it: wait for a command that
+    // answers it (a holding controller's safe command) or the controller's last
+    // command, or for the controller to leave (docs/protocol.md, Shutdown).
+    let last_seq = seq + 1;
+    publish(last_seq, state_status::SHUTDOWN | final_status, &state)?;
     if !controller_done {
-        let peer = cmd_in.wait_for_last(Duration::from_millis(t.peer_timeout_ms), |c| c.flags & command_flags::SHUTDOWN != 0)?;
+        let peer = cmd_in.wait_for_last(Duration::from_millis(t.peer_timeout_ms), |c| {
+            c.flags & command_flags::SHUTDOWN != 0 || c.state_seq == last_seq
+        })?;
         if peer == rtarm_ipc::PeerEnd::Timeout {
             tracing::warn!(timeout_ms = t.peer_timeout_ms, "the controller neither acknowledged the plant's shutdown nor left");
         }

@@ -399,8 +399,12 @@ typedef struct rtarm_Header {
      */
     uint32_t instance_id;
     /**
-     * Sequence number of the message on its service, starting at 0 and
-     * incremented by exactly one per message.
+     * Sequence number: for JointState, Telemetry and ParamResponse the
+     * message number on its service, starting at 0 and incremented by
+     * exactly one per message; for TorqueCommand the controller's tick count
+     * (safe, reset and final commands may repeat it: a plant matches commands
+     * by `state_seq` and does not check this); for ParamRequest the client's
+     * request number.
      */
     uint64_t seq;
     /**

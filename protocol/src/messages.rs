@@ -15,8 +15,12 @@ pub struct Header {
     /// [`crate::instance_id`] of the sender's instance prefix: a message that
     /// reaches another robot's services is detected, not obeyed.
     pub instance_id: u32,
-    /// Sequence number of the message on its service, starting at 0 and
-    /// incremented by exactly one per message.
+    /// Sequence number: for JointState, Telemetry and ParamResponse the
+    /// message number on its service, starting at 0 and incremented by
+    /// exactly one per message; for TorqueCommand the controller's tick count
+    /// (safe, reset and final commands may repeat it: a plant matches commands
+    /// by `state_seq` and does not check this); for ParamRequest the client's
+    /// request number.
     pub seq: u64,
     /// The sender's `CLOCK_MONOTONIC` at publication, in nanoseconds.
     pub stamp_ns: u64,

@@ -48,6 +48,9 @@ fn with_hold_the_daemon_survives_a_plant_shutdown_and_resyncs_to_the_next_plant(
     // The first plant ends its run: the daemon records the stop and holds.
     let hold = until(&tel, &mut frames, Duration::from_secs(20), |m| m.flags & telemetry_flags::HOLDING != 0, "hold after the plant's shutdown");
     assert!(plant1.wait(Duration::from_secs(5)).success(), "plant 1: {}", plant1.log_text());
+    // The holding controller's safe command answers the SHUTDOWN state: the plant
+    // knows its last state was read and does not wait out its peer timeout.
+    assert!(!plant1.log_text().contains("neither acknowledged"), "{}", plant1.log_text());
     assert_eq!(hold.fault, fault_code::NONE, "a plant's clean shutdown is not a fault");
     assert_eq!(hold.fault_count, 0);
     assert_eq!(hold.flags & telemetry_flags::SAFE_COMMAND, telemetry_flags::SAFE_COMMAND);
