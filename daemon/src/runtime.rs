@@ -283,8 +283,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     // changes, and a re-sync builds the fresh control law from this copy.
     let mut live_cfg = cfg.controller;
     // Always served: reads are always answered, changes only when enabled.
-    let mut param_service =
-        Some(crate::params::ParamService::open(&node, &instance.params_service(), id, cfg.live_params, cfg.controller.gains)?);
+    let mut param_service = crate::params::ParamService::open(&node, &instance.params_service(), id, cfg.live_params, cfg.controller.gains)?;
     let mut controller = Controller::new(cfg.controller)?;
     let mut shaper = crate::safety::CommandShaper::new(&cfg.safety, period_s)
         .map_err(|e| DaemonError::Ipc(rtarm_ipc::IpcError::Setup { what: "use the safety config".into(), detail: e.to_string() }))?;
@@ -400,7 +399,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
                 state_status: st.status,
                 fault_count: faults,
                 resyncs,
-                param_revision: param_service.as_ref().map_or(0, |p| p.revision()),
+                param_revision: param_service.revision(),
                 gains: crate::params::gains_array(&live_cfg.gains),
                 ..Telemetry::default()
             };
@@ -413,6 +412,31 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             if now >= next_fault_log && $code != fault_code::NONE {
                 tracing::warn!(fault = $code, state_seq = st.header.seq, faults, holding, "fault detected; safe command sent");
                 next_fault_log = now + 1_000_000_000;
+            }
+        }};
+    }
+
+    // Answers at most one parameter request; an accepted change applies from
+    // control tick `$next`. Called after a control tick's output, and at the top
+    // of the loop while holding (no tick to protect then, and a tool must get
+    // its answer while the arm holds).
+    macro_rules! serve_params {
+        ($next:expr) => {{
+            let mut gains = live_cfg.gains;
+            match param_service.poll(&mut gains, $next) {
+                crate::params::Polled::Nothing | crate::params::Polled::Read => {}
+                crate::params::Polled::Changed { from, to, revision } => {
+                    live_cfg.gains = gains;
+                    controller.set_gains(gains);
+                    tracing::info!(revision, from = ?from, to = ?to, from_tick = $next, "gains changed by a live request");
+                }
+                crate::params::Polled::Refused { status, field, reason } => {
+                    let end = reason.iter().position(|&b| b == 0).unwrap_or(reason.len());
+                    tracing::warn!(status, field, reason = %String::from_utf8_lossy(&reason[..end]), "live parameter request refused");
+                }
+                crate::params::Polled::Failed => {
+                    tracing::warn!("parameter service: a request could not be read or answered");
+                }
             }
         }};
     }
@@ -431,6 +455,9 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             }
             _ => None,
         };
+        if holding {
+            serve_params!(tick);
+        }
         let woke_ns = clock::now_ns();
         rtarm_ipc::notify::heartbeat(); // the loop went round (service-manager watchdog): a store
         // Allocation audit: what the control thread allocated since the last wake-up.
@@ -613,7 +640,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         tel.state_status = state.status;
         tel.fault_count = faults;
         tel.resyncs = resyncs;
-        tel.param_revision = param_service.as_ref().map_or(0, |p| p.revision());
+        tel.param_revision = param_service.revision();
         tel.gains = crate::params::gains_array(&live_cfg.gains);
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
@@ -643,24 +670,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         }
         // Parameter service: at most one request per tick, answered after the
         // tick's command and telemetry are out; a change applies from the next tick.
-        if let Some(ps) = param_service.as_mut() {
-            let mut gains = live_cfg.gains;
-            match ps.poll(&mut gains, tick + 1) {
-                crate::params::Polled::Nothing | crate::params::Polled::Read => {}
-                crate::params::Polled::Changed { from, to, revision } => {
-                    live_cfg.gains = gains;
-                    controller.set_gains(gains);
-                    tracing::info!(revision, from = ?from, to = ?to, from_tick = tick + 1, "gains changed by a live request");
-                }
-                crate::params::Polled::Refused { status, field, reason } => {
-                    let end = reason.iter().position(|&b| b == 0).unwrap_or(reason.len());
-                    tracing::warn!(status, field, reason = %String::from_utf8_lossy(&reason[..end]), "live parameter request refused");
-                }
-                crate::params::Polled::Failed => {
-                    tracing::warn!("parameter service: a request could not be read or answered");
-                }
-            }
-        }
+        serve_params!(tick + 1);
         last_cmd_ns = Some(cmd_ns);
         tick += 1;
         slot += 1;
@@ -727,7 +737,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
             state_status: s.status,
             fault_count: faults,
             resyncs,
-            param_revision: param_service.as_ref().map_or(0, |p| p.revision()),
+            param_revision: param_service.revision(),
             gains: crate::params::gains_array(&live_cfg.gains),
             ..Telemetry::default()
         };

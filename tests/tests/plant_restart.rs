@@ -61,6 +61,13 @@ fn with_hold_the_daemon_survives_a_plant_shutdown_and_resyncs_to_the_next_plant(
     std::thread::sleep(Duration::from_millis(300));
     assert!(matches!(daemon.child.try_wait(), Ok(None)), "the daemon must hold, not exit: {}", daemon.log_text());
 
+    // While it holds, the parameter service still answers (and a change applies
+    // to the control law the re-sync builds).
+    let mut params = rtarm_daemon::params::ParamClient::open(&node, &instance).unwrap();
+    let r = params.set(&[(rtarm_protocol::gain::K_S, 1.5)], Duration::from_secs(2)).expect("answered while holding");
+    assert_eq!(r.status, rtarm_protocol::param_status::ACCEPTED, "{}", r.reason_str());
+    drop(params);
+
     // A new plant: re-sync on its state 0, then control again.
     let mut plant2 = spawn(&d, &plant_bin, "plant2", &pc);
     let resync = until(&tel, &mut frames, Duration::from_secs(20), |m| m.flags & telemetry_flags::RESYNC != 0, "re-sync to plant 2");
@@ -68,6 +75,7 @@ fn with_hold_the_daemon_survives_a_plant_shutdown_and_resyncs_to_the_next_plant(
     assert_eq!(resync.resyncs, 1);
     let back = until(&tel, &mut frames, Duration::from_secs(20), |m| m.state_seq == 500 && m.flags & telemetry_flags::SAFE_COMMAND == 0, "control of plant 2");
     assert_eq!(back.fault, fault_code::NONE);
+    assert_eq!((back.gains[rtarm_protocol::gain::K_S], back.param_revision), (1.5, 1), "the change made while holding is in effect");
 
     // SIGTERM: both stop cleanly (the daemon's last command stops plant 2).
     daemon.signal(libc::SIGTERM);
