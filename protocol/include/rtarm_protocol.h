@@ -65,6 +65,12 @@
  */
 #define RTARM_PARAM_REASON_LEN 128
 
+/**
+ * Every service name is `SERVICE_PREFIX`, the instance, then a [`service_suffix`]:
+ * `rtarm/<instance>/plant/state`.
+ */
+#define RTARM_SERVICE_PREFIX "rtarm/"
+
 /*
  * rtarm_protocol::state_status
  *
@@ -213,6 +219,74 @@
  * The joint-limit hard guard tripped.
  */
 #define RTARM_FAULT_CODE_JOINT_GUARD 8
+
+/*
+ * rtarm_protocol::service_suffix
+ *
+ * The part of each service name after the instance.
+ */
+
+/**
+ * Publish-subscribe, [`crate::JointState`], plant to controller.
+ */
+#define RTARM_SERVICE_SUFFIX_STATE "/plant/state"
+
+/**
+ * Event: the plant notifies after each state.
+ */
+#define RTARM_SERVICE_SUFFIX_STATE_READY "/plant/state-ready"
+
+/**
+ * Publish-subscribe, [`crate::TorqueCommand`], controller to plant.
+ */
+#define RTARM_SERVICE_SUFFIX_COMMAND "/controller/command"
+
+/**
+ * Event: the controller notifies after each command.
+ */
+#define RTARM_SERVICE_SUFFIX_COMMAND_READY "/controller/command-ready"
+
+/**
+ * Publish-subscribe, [`crate::Telemetry`], controller to recorders.
+ */
+#define RTARM_SERVICE_SUFFIX_TELEMETRY "/controller/telemetry"
+
+/**
+ * Request-response, [`crate::ParamRequest`] / [`crate::ParamResponse`].
+ */
+#define RTARM_SERVICE_SUFFIX_PARAMS "/controller/params"
+
+/*
+ * rtarm_protocol::type_name
+ *
+ * The iceoryx2 type names of the payloads (their `#[type_name]`): a peer in
+ * another language declares its types with exactly these strings (iceoryx2
+ * also compares size and alignment).
+ */
+
+/**
+ */
+#define RTARM_TYPE_NAME_HEADER "rtarm::Header"
+
+/**
+ */
+#define RTARM_TYPE_NAME_JOINT_STATE "rtarm::JointState"
+
+/**
+ */
+#define RTARM_TYPE_NAME_TORQUE_COMMAND "rtarm::TorqueCommand"
+
+/**
+ */
+#define RTARM_TYPE_NAME_TELEMETRY "rtarm::Telemetry"
+
+/**
+ */
+#define RTARM_TYPE_NAME_PARAM_REQUEST "rtarm::ParamRequest"
+
+/**
+ */
+#define RTARM_TYPE_NAME_PARAM_RESPONSE "rtarm::ParamResponse"
 
 /*
  * rtarm_protocol::lockstep_service

@@ -42,33 +42,33 @@ impl Instance {
 
     /// Publish-subscribe: [`crate::JointState`], plant to controller.
     pub fn state_service(&self) -> String {
-        format!("rtarm/{}/plant/state", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::STATE)
     }
 
     /// Event: the plant notifies after each state it publishes.
     pub fn state_event(&self) -> String {
-        format!("rtarm/{}/plant/state-ready", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::STATE_READY)
     }
 
     /// Publish-subscribe: [`crate::TorqueCommand`], controller to plant.
     pub fn command_service(&self) -> String {
-        format!("rtarm/{}/controller/command", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::COMMAND)
     }
 
     /// Event: the controller notifies after each command it publishes.
     pub fn command_event(&self) -> String {
-        format!("rtarm/{}/controller/command-ready", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::COMMAND_READY)
     }
 
     /// Publish-subscribe: [`crate::Telemetry`], controller to recorders and monitors.
     pub fn telemetry_service(&self) -> String {
-        format!("rtarm/{}/controller/telemetry", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::TELEMETRY)
     }
 
     /// Request-response: [`crate::ParamRequest`] / [`crate::ParamResponse`],
     /// clients to the controller (read and change gains while running).
     pub fn params_service(&self) -> String {
-        format!("rtarm/{}/controller/params", self.0)
+        format!("{SERVICE_PREFIX}{}{}", self.0, service_suffix::PARAMS)
     }
 }
 
@@ -76,6 +76,38 @@ impl std::fmt::Display for Instance {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
+}
+
+/// Every service name is `SERVICE_PREFIX`, the instance, then a [`service_suffix`]:
+/// `rtarm/<instance>/plant/state`.
+pub const SERVICE_PREFIX: &str = "rtarm/";
+
+/// The part of each service name after the instance.
+pub mod service_suffix {
+    /// Publish-subscribe, [`crate::JointState`], plant to controller.
+    pub const STATE: &str = "/plant/state";
+    /// Event: the plant notifies after each state.
+    pub const STATE_READY: &str = "/plant/state-ready";
+    /// Publish-subscribe, [`crate::TorqueCommand`], controller to plant.
+    pub const COMMAND: &str = "/controller/command";
+    /// Event: the controller notifies after each command.
+    pub const COMMAND_READY: &str = "/controller/command-ready";
+    /// Publish-subscribe, [`crate::Telemetry`], controller to recorders.
+    pub const TELEMETRY: &str = "/controller/telemetry";
+    /// Request-response, [`crate::ParamRequest`] / [`crate::ParamResponse`].
+    pub const PARAMS: &str = "/controller/params";
+}
+
+/// The iceoryx2 type names of the payloads (their `#[type_name]`): a peer in
+/// another language declares its types with exactly these strings (iceoryx2
+/// also compares size and alignment).
+pub mod type_name {
+    pub const HEADER: &str = "rtarm::Header";
+    pub const JOINT_STATE: &str = "rtarm::JointState";
+    pub const TORQUE_COMMAND: &str = "rtarm::TorqueCommand";
+    pub const TELEMETRY: &str = "rtarm::Telemetry";
+    pub const PARAM_REQUEST: &str = "rtarm::ParamRequest";
+    pub const PARAM_RESPONSE: &str = "rtarm::ParamResponse";
 }
 
 /// 32-bit FNV-1a hash of the instance prefix: [`crate::Header::instance_id`].

@@ -197,6 +197,11 @@ fn constants() -> Vec<Constant> {
         gain::ALPHA, gain::SIGMA1, gain::SIGMA2, gain::K_N, gain::K_Y, gain::K_S, gain::NAMES,
         param_op::GET, param_op::SET,
         param_status::ACCEPTED, param_status::REJECTED, param_status::BAD_REQUEST,
+        SERVICE_PREFIX,
+        service_suffix::STATE, service_suffix::STATE_READY, service_suffix::COMMAND,
+        service_suffix::COMMAND_READY, service_suffix::TELEMETRY, service_suffix::PARAMS,
+        type_name::HEADER, type_name::JOINT_STATE, type_name::TORQUE_COMMAND,
+        type_name::TELEMETRY, type_name::PARAM_REQUEST, type_name::PARAM_RESPONSE,
     }
 }
 

@@ -196,3 +196,42 @@ fn instance_prefix_is_validated() {
     assert_eq!(i.command_service(), "rtarm/r1/controller/command");
     assert_eq!(i.telemetry_service(), "rtarm/r1/controller/telemetry");
 }
+
+#[test]
+fn type_name_constants_are_the_payloads_iceoryx2_type_names() {
+    use iceoryx2::prelude::ZeroCopySend;
+    // SAFETY: type_name only returns the #[type_name] string of the type.
+    let names = unsafe {
+        [
+            <Header as ZeroCopySend>::type_name(),
+            <JointState as ZeroCopySend>::type_name(),
+            <TorqueCommand as ZeroCopySend>::type_name(),
+            <Telemetry as ZeroCopySend>::type_name(),
+            <ParamRequest as ZeroCopySend>::type_name(),
+            <ParamResponse as ZeroCopySend>::type_name(),
+        ]
+    };
+    assert_eq!(
+        names,
+        [
+            type_name::HEADER,
+            type_name::JOINT_STATE,
+            type_name::TORQUE_COMMAND,
+            type_name::TELEMETRY,
+            type_name::PARAM_REQUEST,
+            type_name::PARAM_RESPONSE
+        ]
+    );
+}
+
+#[test]
+fn service_names_are_prefix_instance_suffix() {
+    let i = Instance::new("arm-7").unwrap();
+    assert_eq!(i.state_service(), "rtarm/arm-7/plant/state");
+    assert_eq!(i.state_event(), "rtarm/arm-7/plant/state-ready");
+    assert_eq!(i.command_service(), "rtarm/arm-7/controller/command");
+    assert_eq!(i.command_event(), "rtarm/arm-7/controller/command-ready");
+    assert_eq!(i.telemetry_service(), "rtarm/arm-7/controller/telemetry");
+    assert_eq!(i.params_service(), "rtarm/arm-7/controller/params");
+    assert_eq!(format!("{SERVICE_PREFIX}arm-7{}", service_suffix::STATE), i.state_service());
+}
