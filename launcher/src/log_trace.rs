@@ -125,14 +125,17 @@ pub fn csv_columns() -> Vec<String> {
         ("fault_count", None),
         ("resyncs", None),
         ("shaping_flags", None),
+        ("param_revision", None),
     ];
-    let mut c = Vec::with_capacity(64);
+    let mut c = Vec::with_capacity(72);
     for (name, n) in columns {
         match n {
             None => c.push(name.to_string()),
             Some(n) => c.extend((1..=n).map(|i| format!("{name}{i}"))),
         }
     }
+    // The gains in effect, by their config names: gain_alpha .. gain_k_s.
+    c.extend(rtarm_protocol::gain::NAMES.iter().map(|g| format!("gain_{}", g.replace('-', "_"))));
     c
 }
 
@@ -202,6 +205,8 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
         r.v(t.fault_count)?;
         r.v(t.resyncs)?;
         r.v(t.shaping_flags)?;
+        r.v(t.param_revision)?;
+        r.all(&t.gains)?;
         out.write_all(b"\n")?;
     }
     Ok(())

@@ -578,11 +578,12 @@ fn csv_has_the_documented_columns_and_round_trips_every_value() {
         "seq,state_seq,t_s,state_t_s,theta1,theta2,theta3,theta_dot1,theta_dot2,theta_dot3,x1,x2,x_dot1,x_dot2,\
          tau1,tau2,tau3,x_d1,x_d2,e1,e2,e_norm,beta,y_a,z1,z2,z3,z_norm,y1,y2,y_norm,p1,p2,p3,p_norm,\
          phi_hat1,phi_hat2,phi_hat3,phi_hat4,phi_hat5,phi_hat6,phi_hat7,phi_hat8,phi_hat9,\
-         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault,fault_detail,skipped_periods,rt_flags,rt_priority,heap_allocations,state_status,fault_count,resyncs,shaping_flags"
+         wake_latency_ns,compute_ns,round_trip_ns,deadline_misses,projection_newton_steps,flags,fault,fault_detail,skipped_periods,rt_flags,rt_priority,heap_allocations,state_status,fault_count,resyncs,shaping_flags,\
+         param_revision,gain_alpha,gain_sigma1,gain_sigma2,gain_k_n,gain_k_y,gain_k_s"
     );
     let names = csv_columns();
     assert_eq!(names.join(","), lines[0]);
-    assert_eq!(names.len(), 60);
+    assert_eq!(names.len(), 67);
     for (t, line) in want.iter().zip(&lines[1..]) {
         let row: Vec<&str> = line.split(',').collect();
         assert_eq!(row.len(), names.len(), "row {line}");
@@ -591,6 +592,7 @@ fn csv_has_the_documented_columns_and_round_trips_every_value() {
         assert_eq!(c("wake_latency_ns"), t.wake_latency_ns.to_string());
         assert_eq!(c("compute_ns").parse::<u64>().unwrap(), t.compute_ns);
         assert_eq!(c("fault").parse::<u32>().unwrap(), t.fault);
+        assert_eq!(c("param_revision").parse::<u32>().unwrap(), t.param_revision);
         let floats = [
             ("t_s", t.t_s),
             ("state_t_s", t.state_t_s),
@@ -605,6 +607,8 @@ fn csv_has_the_documented_columns_and_round_trips_every_value() {
             ("p1", t.p[0]),
             ("phi_hat1", t.phi_hat[0]),
             ("phi_hat9", t.phi_hat[8]),
+            ("gain_alpha", t.gains[0]),
+            ("gain_k_s", t.gains[5]),
         ];
         for (name, v) in floats {
             assert!(same_f64(c(name), v), "seq {}: {name} = {:?}, want {v:e}", t.header.seq, c(name));
