@@ -126,7 +126,8 @@ pub fn gains_array(g: &Gains) -> [f64; N_GAINS] {
     [g.alpha, g.sigma1, g.sigma2, g.k_n, g.k_y, g.k_s]
 }
 
-fn gains_from_array(a: &[f64; N_GAINS]) -> Gains {
+/// The wire's array as gains (inverse of [`gains_array`]).
+pub fn gains_from_array(a: &[f64; N_GAINS]) -> Gains {
     Gains { alpha: a[gain::ALPHA], sigma1: a[gain::SIGMA1], sigma2: a[gain::SIGMA2], k_n: a[gain::K_N], k_y: a[gain::K_Y], k_s: a[gain::K_S] }
 }
 

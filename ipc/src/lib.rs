@@ -19,4 +19,4 @@ pub mod shutdown;
 
 pub use config::{period_ns, IpcConfig, IpcConfigError, OverrunPolicy, Pacing, RunLimits, TimingConfig, WakeStrategy};
 pub use rt::{RealtimeConfig, RtReport, SchedPolicy};
-pub use ports::{cleanup_domain, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};
+pub use ports::{cleanup_domain, domain_files, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};

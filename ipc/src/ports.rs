@@ -466,6 +466,37 @@ impl<T: Debug + Copy + ZeroCopySend + 'static> Inbox<T> {
     }
 }
 
+/// Every file of a domain: those in `/dev/shm` whose name starts with `prefix`
+/// (none for an empty prefix), and every file under `root`, recursively. A
+/// domain that has been cleaned up has none; tests and the conformance suite
+/// use this as their residue check.
+pub fn domain_files(prefix: &str, root: &std::path::Path) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    walk(&p, out);
+                } else {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    let mut found = Vec::new();
+    if !prefix.is_empty() {
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(prefix) {
+                    found.push(e.path());
+                }
+            }
+        }
+    }
+    walk(root, &mut found);
+    found
+}
+
 /// Removes what iceoryx2 leaves behind in a domain once its last node is gone:
 /// the resources of dead nodes, and the domain's persistent global management
 /// segment (a 16-byte node counter in `/dev/shm`, which iceoryx2 never deletes).

@@ -37,7 +37,7 @@ use rtarm_plant_sim::config::{PlantSimConfig, WatchdogConfig};
 use rtarm_protocol::{command_flags, command_mode, state_status, Header, Instance, JointState, TorqueCommand, PROTOCOL_VERSION};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitStatus;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
@@ -1245,32 +1245,6 @@ fn census(c: &Ctx) -> Result<(usize, usize), Abort> {
     Ok((alive, dead))
 }
 
-fn prefixed_files(prefix: &str, root: &Path) -> Vec<PathBuf> {
-    let mut found = Vec::new();
-    if !prefix.is_empty() {
-        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
-            for e in rd.flatten() {
-                if e.file_name().to_string_lossy().starts_with(prefix) {
-                    found.push(e.path());
-                }
-            }
-        }
-    }
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            for e in rd.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    walk(&p, out);
-                } else {
-                    out.push(p);
-                }
-            }
-        }
-    }
-    walk(root, &mut found);
-    found
-}
 
 /// Our prefix is unique to this run: what is left of it in /dev/shm is ours to remove.
 fn remove_prefixed_shm(prefix: &str) {
@@ -2031,7 +2005,7 @@ fn phase_residue(c: &mut Ctx) -> Result<Check, Abort> {
     let _ = rtarm_ipc::cleanup_domain(&c.ipc);
     let prefix = c.ipc.iceoryx2_prefix.clone().unwrap_or_default();
     let root = c.ipc.iceoryx2_root.clone().unwrap_or_default();
-    let files = prefixed_files(&prefix, &root);
+    let files = rtarm_ipc::domain_files(&prefix, &root);
     if files.is_empty() {
         parts.push(format!("after cleanup_domain no file with prefix {prefix} in /dev/shm or under the root"));
     } else {

@@ -115,12 +115,8 @@ pub struct GainsInEffect {
     pub from_t_s: f64,
     /// Accepted live changes before this tick.
     pub revision: u32,
-    pub alpha: f64,
-    pub sigma1: f64,
-    pub sigma2: f64,
-    pub k_n: f64,
-    pub k_y: f64,
-    pub k_s: f64,
+    /// As in `[controller.gains]` (the same keys).
+    pub gains: rtarm_daemon::Gains,
 }
 
 /// The entries of [`IpcSummary::gains`]: the first control tick's gains and
@@ -131,17 +127,11 @@ pub fn gains_in_effect(frames: &[rtarm_protocol::Telemetry]) -> Vec<GainsInEffec
         if out.last().is_some_and(|g| g.revision == f.param_revision) {
             continue;
         }
-        let g = f.gains;
         out.push(GainsInEffect {
             from_seq: f.header.seq,
             from_t_s: f.t_s,
             revision: f.param_revision,
-            alpha: g[0],
-            sigma1: g[1],
-            sigma2: g[2],
-            k_n: g[3],
-            k_y: g[4],
-            k_s: g[5],
+            gains: rtarm_daemon::params::gains_from_array(&f.gains),
         });
     }
     out

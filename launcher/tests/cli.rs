@@ -219,7 +219,7 @@ fn short_ks2_run_writes_a_sensible_summary_and_all_figures() {
     assert_eq!(g.len(), 1, "{g:?}");
     assert_eq!((g[0]["from_seq"].as_u64(), g[0]["revision"].as_u64()), (Some(0), Some(0)));
     assert_eq!(
-        ["alpha", "sigma1", "sigma2", "k_n", "k_y", "k_s"].map(|k| g[0][k].as_f64().unwrap()),
+        ["alpha", "sigma1", "sigma2", "k-n", "k-y", "k-s"].map(|k| g[0]["gains"][k].as_f64().unwrap()),
         [1.0, 4.0, 8.0, 8.0, 1.0, 2.0]
     );
     for file in ["daemon.toml", "plant.toml", "daemon.log", "plant.log", "telemetry.rtlog"] {

@@ -43,16 +43,7 @@ impl Domain {
 
     /// Files of this domain in /dev/shm and under the root path.
     pub fn residue(&self) -> Vec<PathBuf> {
-        let mut found = Vec::new();
-        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
-            for e in rd.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
-                    found.push(e.path());
-                }
-            }
-        }
-        walk(self.root.path(), &mut found);
-        found
+        rtarm_ipc::domain_files(&self.prefix, self.root.path())
     }
 
     pub fn assert_no_residue(&self) {
@@ -66,19 +57,6 @@ impl Drop for Domain {
     /// removed, so one failure does not leave /dev/shm residue behind.
     fn drop(&mut self) {
         let _ = rtarm_ipc::cleanup_domain(&self.ipc());
-    }
-}
-
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
-    if let Ok(rd) = std::fs::read_dir(dir) {
-        for e in rd.flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(&p, out);
-            } else {
-                out.push(p);
-            }
-        }
     }
 }
 

@@ -87,13 +87,8 @@ fn conformance(driver: &str, args: &[&str]) -> Outcome {
     });
     let report: Report = serde_json::from_str(&text).expect("the JSON report parses");
     // The domain is private and gone, whatever the verdict.
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| !report.iceoryx2_prefix.is_empty() && n.starts_with(&report.iceoryx2_prefix))
-        .collect();
-    assert!(left.is_empty(), "/dev/shm residue of the run: {left:?}");
+    let left = rtarm_ipc::domain_files(&report.iceoryx2_prefix, std::path::Path::new(&report.iceoryx2_root));
+    assert!(left.is_empty(), "iceoryx2 residue of the run: {left:?}");
     assert!(
         report.iceoryx2_root.is_empty() || !std::path::Path::new(&report.iceoryx2_root).exists(),
         "the iceoryx2 root {} is removed",

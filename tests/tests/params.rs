@@ -92,8 +92,8 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
     // summary.json's record of the gains: the configured ones from tick 0, the new ones from `from`.
     let g = rtarm_launcher::summary::gains_in_effect(&r.frames);
     assert_eq!(g.len(), 2, "{g:?}");
-    assert_eq!((g[0].from_seq, g[0].revision, g[0].k_s, g[0].sigma1), (0, 0, 2.0, 4.0));
-    assert_eq!((g[1].from_seq, g[1].revision, g[1].k_s, g[1].sigma1), (from as u64, 1, 0.5, 5.0));
+    assert_eq!((g[0].from_seq, g[0].revision, g[0].gains), (0, 0, Gains::PAPER));
+    assert_eq!((g[1].from_seq, g[1].revision, g[1].gains), (from as u64, 1, want));
 
     // And the torques are the control law's with the gains switched at `from`:
     // replaying the recorded states through a fresh controller reproduces

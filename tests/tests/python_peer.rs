@@ -461,15 +461,8 @@ fn bad_plant_configs_exit_1_naming_the_field_and_the_bound() {
 
 /// Nothing of a conformance run's private domain is left in /dev/shm or under its root.
 fn assert_conformance_domain_clean(r: &Report) {
-    let mut left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|rd| rd.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
-        .unwrap_or_default();
-    left.retain(|n| !r.iceoryx2_prefix.is_empty() && n.starts_with(&r.iceoryx2_prefix));
-    assert!(left.is_empty(), "conformance domain residue in /dev/shm: {left:?}");
-    if let Ok(rd) = std::fs::read_dir(&r.iceoryx2_root) {
-        let files: Vec<_> = rd.flatten().filter(|e| e.path().is_file()).map(|e| e.path()).collect();
-        assert!(files.is_empty(), "conformance domain residue under {}: {files:?}", r.iceoryx2_root);
-    }
+    let left = rtarm_ipc::domain_files(&r.iceoryx2_prefix, std::path::Path::new(&r.iceoryx2_root));
+    assert!(left.is_empty(), "conformance domain residue (/dev/shm, {}): {left:?}", r.iceoryx2_root);
 }
 
 /// Attempts of the passing conformance run. The suite's timing checks are
