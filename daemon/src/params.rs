@@ -15,7 +15,7 @@
 //! Eq. (32) and of the regressor filter P (controller-notes 2), whose states
 //! were built with the old value; a change needs a restart.
 
-use crate::config::Gains;
+use rtarm_control::config::Gains;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 use rtarm_ipc::{IpcError, Node};

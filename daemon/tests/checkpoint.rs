@@ -7,7 +7,7 @@ use rtarm_daemon::checkpoint::{
     self, Checkpoint, CheckpointConfig, CheckpointConfigError, CheckpointError, EstimatorState, RestoreError,
     RestoreOutcome,
 };
-use rtarm_daemon::{ArmState, Controller, ControllerConfig, StepOutput};
+use rtarm_control::{ArmState, Controller, ControllerConfig, StepOutput};
 use rtarm_model::{Dynamics, LinkDataSet, ParamMap, VecN, Q};
 use std::path::{Path, PathBuf};
 
@@ -278,7 +278,7 @@ fn the_fingerprint_covers_geometry_floors_and_q_only() {
     other.estimator.initial_link_data[0] = 0.1;
     other.trajectory.speed_m_s = [0.01, 0.02];
     other.trajectory.start_m = Some([0.3, 0.4]);
-    if let rtarm_daemon::Gamma0::LinkDataDiagonal { ref mut diagonal } = other.estimator.gamma0 {
+    if let rtarm_control::Gamma0::LinkDataDiagonal { ref mut diagonal } = other.estimator.gamma0 {
         diagonal[0] = 1.0;
     }
     assert_eq!(checkpoint::fingerprint(&other), fp);
@@ -572,7 +572,50 @@ fn a_save_leaves_no_tmp_and_a_failed_save_leaves_the_old_file_untouched() {
     assert!(matches!(checkpoint::save_atomic(Path::new("/"), &cp), Err(CheckpointError::InvalidPath { .. })));
 }
 
-#[cfg(unix)]
+/// Runs `f` on a new thread whose effective capabilities are cleared. capset(2)
+/// acts on the calling thread only, so the rest of the test process keeps its
+/// own. Without CAP_DAC_OVERRIDE a root user is bound by permission bits like
+/// any other user (CI runs as root); for an unprivileged user nothing changes.
+#[cfg(target_os = "linux")]
+fn without_capabilities<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+    #[repr(C)]
+    struct CapHeader {
+        version: u32,
+        pid: i32,
+    }
+    #[repr(C)]
+    #[derive(Clone, Copy, Default)]
+    struct CapData {
+        effective: u32,
+        permitted: u32,
+        inheritable: u32,
+    }
+    extern "C" {
+        fn capget(header: *mut CapHeader, data: *mut CapData) -> i32;
+        fn capset(header: *mut CapHeader, data: *const CapData) -> i32;
+    }
+    /// _LINUX_CAPABILITY_VERSION_3: two data words (capabilities 0-31, 32-63).
+    const VERSION_3: u32 = 0x2008_0522;
+    std::thread::spawn(move || {
+        // pid 0: the calling thread.
+        let mut header = CapHeader { version: VERSION_3, pid: 0 };
+        let mut data = [CapData::default(); 2];
+        // SAFETY: header and two data words, as the version-3 ABI asks.
+        let r = unsafe { capget(&mut header, data.as_mut_ptr()) };
+        assert_eq!(r, 0, "capget: {}", std::io::Error::last_os_error());
+        for d in &mut data {
+            d.effective = 0;
+        }
+        // SAFETY: as above; clearing effective capabilities needs no privilege.
+        let r = unsafe { capset(&mut header, data.as_ptr()) };
+        assert_eq!(r, 0, "capset: {}", std::io::Error::last_os_error());
+        f()
+    })
+    .join()
+    .unwrap()
+}
+
+#[cfg(target_os = "linux")]
 #[test]
 fn a_save_into_a_read_only_directory_fails_and_leaves_the_old_file_untouched() {
     use std::os::unix::fs::PermissionsExt;
@@ -582,17 +625,22 @@ fn a_save_into_a_read_only_directory_fails_and_leaves_the_old_file_untouched() {
     checkpoint::save_atomic(&path, &cp).unwrap();
     let old = std::fs::read(&path).unwrap();
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o555)).unwrap();
-    // Permission bits do not bind a privileged user (root, CAP_DAC_OVERRIDE).
-    let probe = dir.path().join("probe");
-    if std::fs::write(&probe, b"").is_ok() {
-        std::fs::remove_file(&probe).unwrap();
-        std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
-        eprintln!("skipped: the directory permissions do not bind this user (running privileged)");
-        return;
-    }
     let newer = Checkpoint { ticks: 1, ..cp };
-    let result = checkpoint::save_atomic(&path, &newer);
+    let (d, p) = (dir.path().to_path_buf(), path.clone());
+    // Permission bits do not bind a privileged user (root, CAP_DAC_OVERRIDE): the
+    // save runs on a thread without capabilities.
+    let (probe, result) = without_capabilities(move || {
+        let probe = std::fs::write(d.join("probe"), b"");
+        (probe, checkpoint::save_atomic(&p, &newer))
+    });
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let probe = probe.err().map(|e| e.kind());
+    assert_eq!(
+        probe,
+        Some(std::io::ErrorKind::PermissionDenied),
+        "a plain write into the 0555 directory, without capabilities, must be refused \
+         (a file system that ignores permission bits cannot run this test)"
+    );
     assert!(matches!(result, Err(CheckpointError::Io { op: "create temporary file", .. })), "{result:?}");
     assert_eq!(std::fs::read(&path).unwrap(), old);
     assert_eq!(dir_entries(dir.path()), ["estimator.ckp"]);

@@ -2,7 +2,7 @@
 //! and of the `[live-params]` config section.
 
 use rtarm_daemon::params::{decide, gain_index, gains_array, LiveParamsConfig, LiveParamsConfigError, Verdict};
-use rtarm_daemon::Gains;
+use rtarm_control::Gains;
 use rtarm_protocol::{gain, param_op, param_status, Header, ParamRequest, ParamResponse, PARAM_NO_FIELD, PROTOCOL_VERSION};
 
 const ID: u32 = 0x1234_5678;

@@ -11,8 +11,10 @@
 pub mod alloc_count;
 pub mod clock;
 pub mod config;
+pub mod config_file;
 pub mod logging;
 pub mod notify;
+pub mod participant;
 pub mod ports;
 pub mod rt;
 pub mod shutdown;

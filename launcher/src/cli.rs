@@ -1,12 +1,12 @@
 //! The `rtarm` command line: `run` (the Section 7 scenarios, as two processes
 //! over iceoryx2 by default), `plot` and `export` (from a telemetry log).
 
-use crate::ipc_run::{default_realtime, default_wake, locate_binary, run_ipc, IpcRunOptions};
-use crate::log_trace::{export_csv, plot_log, trace_from_log};
-use crate::runner::{self, RunFault, Trace};
-use crate::scenario::Scenario;
-use crate::summary::{self, IpcSummary, Summary};
-use crate::{plot, telemetry_log};
+use rtarm_scenario::ipc_run::{default_realtime, default_wake, locate_binary, run_ipc, IpcRunOptions};
+use rtarm_scenario::log_trace::{export_csv, plot_log, trace_from_log};
+use rtarm_scenario::runner::{self, RunFault, Trace};
+use rtarm_scenario::scenario::Scenario;
+use rtarm_scenario::summary::{self, IpcSummary, Summary};
+use rtarm_scenario::{plot, telemetry_log};
 use anyhow::Context;
 use clap::{ArgAction, Parser, Subcommand, ValueEnum};
 use rtarm_ipc::{IpcConfig, OverrunPolicy, Pacing, WakeStrategy};
@@ -419,7 +419,7 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
     let fault_frame = contents.frames.iter().find(|f| f.fault != rtarm_protocol::fault_code::NONE);
     if let Some(f) = fault_frame {
         let control = (f.fault == rtarm_protocol::fault_code::CONTROL_LAW)
-            .then(|| rtarm_daemon::ControlFault::from_code(f.fault_detail))
+            .then(|| rtarm_control::ControlFault::from_code(f.fault_detail))
             .flatten();
         trace.fault = Some(match control {
             // The same fault, worded as the in-process runner words it.
@@ -458,19 +458,9 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
 }
 
 fn fault_name(code: u32) -> &'static str {
-    use rtarm_protocol::fault_code::*;
-    match code {
-        CONTROL_LAW => "control law",
-        BAD_HEADER => "bad protocol version or instance",
-        PEER_TIMEOUT => "plant timeout",
-        BAD_SEQUENCE => "state out of sequence",
-        PLANT_FAULT => "plant fault",
-        BAD_VALUE => "implausible state value",
-        COMM_LOST => "plant latched communication lost",
-        JOINT_GUARD => "joint-limit guard",
-        _ => "unknown",
-    }
+    rtarm_protocol::Fault::from_code(code).map_or("unknown", rtarm_protocol::Fault::name)
 }
+
 
 fn write_outputs(s: &Scenario, trace: &Trace, summary: &Summary, dir: &Path) -> anyhow::Result<()> {
     summary.write_json(&dir.join("summary.json"))?;
@@ -557,7 +547,7 @@ struct JitterArgs {
 }
 
 fn bench(args: &BenchArgs) -> anyhow::Result<Outcome> {
-    use crate::jitter;
+    use rtarm_bench::jitter;
     match &args.bench {
         BenchCommand::Load { cpu } => jitter::spin_load(*cpu).map(|()| Outcome::Completed),
         BenchCommand::Jitter(a) => {
@@ -629,7 +619,7 @@ struct ConformanceArgs {
 }
 
 fn conformance_cmd(a: &ConformanceArgs) -> ExitCode {
-    use crate::conformance::{self, ConformanceOptions};
+    use rtarm_conformance::{self as conformance, ConformanceOptions};
     if let Err(e) = rtarm_ipc::shutdown::install() {
         eprintln!("rtarm: error: cannot install the SIGINT/SIGTERM handler: {e}");
         return ExitCode::from(2);

@@ -3,6 +3,7 @@
 //! settings (`[ipc]`, `[timing]`, `[run]`).
 
 use crate::{IntegratorConfig, PlantError};
+use rtarm_ipc::config_file::{ConfigFile, ConfigFileError};
 use rtarm_ipc::{IpcConfig, RunLimits, TimingConfig};
 use rtarm_model::{ArmGeometry, LinkDataSet, N};
 use serde::{Deserialize, Serialize};
@@ -125,23 +126,20 @@ impl WatchdogConfig {
     }
 }
 
-/// Errors of the `rtarm-plant-sim` config file.
+/// Errors of the `rtarm-plant-sim` config file: each names the file ("plant config PATH").
+pub type PlantSimConfigError = ConfigFileError<PlantSimConfigInvalid>;
+
+/// Why a parsed plant config is invalid: the field, the value and the bound.
 #[derive(Debug, thiserror::Error)]
-pub enum PlantSimConfigError {
-    #[error("cannot read plant config {path}: {source}")]
-    Io { path: String, source: std::io::Error },
-    #[error("plant config {path} is malformed: {source}")]
-    Parse { path: String, source: toml::de::Error },
-    #[error("plant config {path}: rate-hz = {value} is out of range: must lie in [10, 100000] Hz")]
-    Rate { path: String, value: f64 },
-    #[error("plant config {path}: {source}")]
-    Plant { path: String, source: PlantError },
-    #[error("plant config {path}: plant.{section}.{source}")]
-    Model { path: String, section: &'static str, source: rtarm_model::ModelError },
-    #[error("plant config {path}: {source}")]
-    Watchdog { path: String, source: PlantError },
-    #[error("plant config {path}: {source}")]
-    Ipc { path: String, source: rtarm_ipc::IpcConfigError },
+pub enum PlantSimConfigInvalid {
+    #[error("rate-hz = {value} is out of range: must lie in [10, 100000] Hz")]
+    Rate { value: f64 },
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    #[error("plant.{section}.{source}")]
+    Model { section: &'static str, source: rtarm_model::ModelError },
+    #[error(transparent)]
+    Ipc(#[from] rtarm_ipc::IpcConfigError),
 }
 
 /// The `rtarm-plant-sim` config file.
@@ -166,35 +164,69 @@ pub struct PlantSimConfig {
     pub plant: PlantConfig,
 }
 
-impl PlantSimConfig {
-    pub fn load(path: &std::path::Path) -> Result<Self, PlantSimConfigError> {
-        let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| PlantSimConfigError::Io { path: p.clone(), source })?;
-        Self::parse(&text, &p)
-    }
+impl ConfigFile for PlantSimConfig {
+    const WHAT: &'static str = "plant config";
+    type Invalid = PlantSimConfigInvalid;
 
-    pub fn parse(text: &str, origin: &str) -> Result<Self, PlantSimConfigError> {
-        let path = || origin.to_string();
-        let cfg: Self = toml::from_str(text).map_err(|source| PlantSimConfigError::Parse { path: path(), source })?;
-        if !(cfg.rate_hz.is_finite() && (10.0..=100_000.0).contains(&cfg.rate_hz)) {
-            return Err(PlantSimConfigError::Rate { path: path(), value: cfg.rate_hz });
+    fn validate(&self) -> Result<(), PlantSimConfigInvalid> {
+        if !(self.rate_hz.is_finite() && (10.0..=100_000.0).contains(&self.rate_hz)) {
+            return Err(PlantSimConfigInvalid::Rate { value: self.rate_hz });
         }
         // Each part with the full dotted path of its fields.
-        cfg.plant.geometry.validate().map_err(|source| PlantSimConfigError::Model { path: path(), section: "geometry", source })?;
-        cfg.plant.links.validate().map_err(|source| PlantSimConfigError::Model { path: path(), section: "links", source })?;
-        cfg.plant.integrator.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
-        cfg.initial.validate().map_err(|source| PlantSimConfigError::Plant { path: path(), source })?;
-        cfg.watchdog.validate().map_err(|source| PlantSimConfigError::Watchdog { path: path(), source })?;
-        cfg.ipc.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
-        cfg.timing
-            .validate(rtarm_ipc::period_ns(cfg.rate_hz))
-            .map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
-        cfg.run.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
-        cfg.realtime.validate().map_err(|source| PlantSimConfigError::Ipc { path: path(), source })?;
-        Ok(cfg)
+        let model = |section| move |source| PlantSimConfigInvalid::Model { section, source };
+        self.plant.geometry.validate().map_err(model("geometry"))?;
+        self.plant.links.validate().map_err(model("links"))?;
+        self.plant.integrator.validate()?;
+        self.initial.validate()?;
+        self.watchdog.validate()?;
+        self.ipc.validate()?;
+        self.timing.validate(rtarm_ipc::period_ns(self.rate_hz))?;
+        self.run.validate()?;
+        self.realtime.validate()?;
+        Ok(())
+    }
+}
+
+impl PlantSimConfig {
+    /// Reads, parses and validates a plant config file ([`ConfigFile::load`]).
+    pub fn load(path: &std::path::Path) -> Result<Self, PlantSimConfigError> {
+        <Self as ConfigFile>::load(path)
+    }
+
+    /// Parses and validates a plant config ([`ConfigFile::parse`]).
+    pub fn parse(text: &str, origin: &str) -> Result<Self, PlantSimConfigError> {
+        <Self as ConfigFile>::parse(text, origin)
     }
 
     pub fn period_s(&self) -> f64 {
         1.0 / self.rate_hz
+    }
+}
+
+impl rtarm_ipc::participant::ParticipantConfig for PlantSimConfig {
+    fn ipc(&self) -> &IpcConfig {
+        &self.ipc
+    }
+
+    fn run_limits_mut(&mut self) -> &mut RunLimits {
+        &mut self.run
+    }
+
+    /// READY=1 once the services are open (the daemon's unit is ordered after
+    /// this one, so the plant must not wait for it), STOPPING=1 when the stop
+    /// begins, WATCHDOG=1 while states go out.
+    fn notify_settings(&self) -> rtarm_ipc::notify::Settings {
+        rtarm_ipc::notify::Settings {
+            waiting_status: "starting".into(),
+            ready_status: format!(
+                "serving rtarm/{} at {} Hz, {} pacing",
+                self.ipc.instance,
+                self.rate_hz,
+                format!("{:?}", self.timing.pacing).to_lowercase()
+            ),
+            // Once running, a state goes out at least once per watchdog deadline.
+            max_loop_gap: std::time::Duration::from_secs_f64(self.watchdog.deadline_ms / 1e3)
+                + std::time::Duration::from_secs_f64(self.period_s()),
+        }
     }
 }

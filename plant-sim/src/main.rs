@@ -1,10 +1,11 @@
 //! `rtarm-plant-sim`: the simulated arm as a separate process, in lockstep with
-//! the controller over iceoryx2. Thin binary: flags, config, `serve`, exit code.
+//! the controller over iceoryx2. Thin binary: the shared participant skeleton
+//! (flags, config, signals, notifier, cleanup, exit code) around `serve`.
 
-use clap::{ArgAction, Parser};
+use clap::Parser;
+use rtarm_ipc::participant::{self, Exit};
 use rtarm_plant_sim::config::PlantSimConfig;
-use rtarm_plant_sim::server::{serve, ServeEnd};
-use std::path::PathBuf;
+use rtarm_plant_sim::server::{serve, ServeEnd, ServeError};
 use std::process::ExitCode;
 
 /// Exit status: 0 stopped normally (run.ticks reached, controller shutdown, signal);
@@ -13,74 +14,19 @@ use std::process::ExitCode;
 #[derive(Parser, Debug)]
 #[command(name = "rtarm-plant-sim", version, about = "Simulated 3-joint arm (Eq. 68) serving the rtarm lockstep protocol")]
 struct Cli {
-    /// Plant config file (TOML): rate-hz, [ipc], [timing], [run], [initial], [plant].
-    #[arg(long, value_name = "FILE")]
-    config: PathBuf,
-    /// Stop after this many states (overrides run.ticks).
-    #[arg(long)]
-    ticks: Option<u64>,
-    /// -v info, -vv debug. Without -v, RUST_LOG applies (default: info).
-    #[arg(short, long, action = ArgAction::Count)]
-    verbose: u8,
+    #[command(flatten)]
+    args: participant::Args,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    rtarm_ipc::logging::init(cli.verbose);
-    let mut cfg = match PlantSimConfig::load(&cli.config) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("rtarm-plant-sim: error: {e}");
-            return ExitCode::from(1);
-        }
-    };
-    if let Some(t) = cli.ticks {
-        cfg.run.ticks = Some(t);
-    }
-    if let Err(e) = cfg.run.validate() {
-        eprintln!("rtarm-plant-sim: error: {e}");
-        return ExitCode::from(1);
-    }
-    if let Err(e) = rtarm_ipc::shutdown::install() {
-        eprintln!("rtarm-plant-sim: error: cannot install the signal handler: {e}");
-        return ExitCode::from(1);
-    }
-    // Under systemd (NOTIFY_SOCKET set): READY=1 once the services are open (the
-    // daemon's unit is ordered after this one, so the plant must not wait for it),
-    // STOPPING=1 when the stop begins, WATCHDOG=1 while states go out
-    // (rtarm_ipc::notify). Without a service manager: nothing.
-    let notifier = match rtarm_ipc::notify::start(rtarm_ipc::notify::Settings {
-        waiting_status: "starting".into(),
-        ready_status: format!("serving rtarm/{} at {} Hz, {} pacing", cfg.ipc.instance, cfg.rate_hz, format!("{:?}", cfg.timing.pacing).to_lowercase()),
-        // Once running, a state goes out at least once per watchdog deadline.
-        max_loop_gap: std::time::Duration::from_secs_f64(cfg.watchdog.deadline_ms / 1e3)
-            + std::time::Duration::from_secs_f64(cfg.period_s()),
-    }) {
-        Ok(n) => n,
-        Err(e) => {
-            eprintln!("rtarm-plant-sim: error: cannot start the service-manager notifier: {e}");
-            return ExitCode::from(1);
-        }
-    };
-    let result = serve(&cfg);
-    notifier.finish();
-    // Best effort: if this was the last node of the domain, leave nothing behind.
-    let _ = rtarm_ipc::cleanup_domain(&cfg.ipc);
-    match result {
+    participant::main::<PlantSimConfig>("rtarm-plant-sim", cli.args, |cfg| match serve(cfg) {
         Ok(report) => {
             tracing::info!(end = ?report.end, states = report.states, stale_commands = report.stale_commands, "plant stopped");
             debug_assert!(matches!(report.end, ServeEnd::Completed | ServeEnd::ControllerShutdown | ServeEnd::Signal));
-            ExitCode::SUCCESS
+            Exit::Success
         }
-        Err(e @ (rtarm_plant_sim::server::ServeError::Ipc(_)
-        | rtarm_plant_sim::server::ServeError::Plant(_)
-        | rtarm_plant_sim::server::ServeError::NoController { .. })) => {
-            eprintln!("rtarm-plant-sim: error: {e}");
-            ExitCode::from(1)
-        }
-        Err(e) => {
-            eprintln!("rtarm-plant-sim: fault: {e}");
-            ExitCode::from(2)
-        }
-    }
+        Err(e @ (ServeError::Ipc(_) | ServeError::Plant(_) | ServeError::NoController { .. })) => Exit::Error(e.to_string()),
+        Err(e) => Exit::Fault(format!("fault: {e}")),
+    })
 }

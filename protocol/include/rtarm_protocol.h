@@ -4,7 +4,7 @@
  * GENERATED FILE, DO NOT EDIT. It is generated from the Rust crate rtarm-protocol
  * (protocol/src/) with cbindgen and protocol/cbindgen.toml; edit those and regenerate with
  *
- *     RTARM_BLESS=1 cargo test -p rtarm-protocol --test c_header
+ *     cargo run -p xtask -- c-header
  *
  * `cargo test -p rtarm-protocol --test c_header` fails while this file is stale, and checks
  * every size, alignment, offset and constant below against the Rust definitions with a C

@@ -7,6 +7,10 @@
 //! follow from [`N_JOINTS`], [`N_TASK`] and [`N_PARAMS`]: an arm with more joints is
 //! a change of these constants (and a [`PROTOCOL_VERSION`] bump), not a rewrite.
 //!
+//! The values of [`Telemetry::fault`] are [`Fault`], one enum from which the
+//! [`fault_code`] constants, the C header's `RTARM_FAULT_CODE_*`, the fault rows of
+//! `docs/protocol.md` and the launcher's fault names come.
+//!
 //! This crate does no I/O. `docs/protocol.md` is the prose form of this file for
 //! driver authors; `tests/layout.rs` pins every offset and size.
 

@@ -126,25 +126,148 @@ pub mod telemetry_flags {
     pub const RESYNC: u32 = 1 << 5;
 }
 
+/// Declares [`Fault`] and the constants of [`fault_code`] from one list, so that a fault is
+/// added in exactly one place (the `faults!` call below). Per fault: the variant and its code,
+/// the constant's name, [`Fault::name`], [`Fault::description`] and, but for `None`,
+/// [`Fault::doc`] (also the rustdoc of the variant and the constant, and the constant's
+/// comment in the C header).
+macro_rules! faults {
+    ($(
+        $variant:ident = $code:literal {
+            constant: $constant:ident,
+            name: $name:literal,
+            description: $description:literal
+            $(, doc: $doc:literal)? $(,)?
+        }
+    )*) => {
+        /// A value of [`Telemetry::fault`]: what the controller detected on a tick. The wire
+        /// carries [`Fault::code`] (the [`fault_code`] constants); the C header has them as
+        /// `RTARM_FAULT_CODE_<NAME>`, `docs/protocol.md` lists them, and the CLI prints
+        /// [`Fault::name`].
+        #[repr(u32)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Fault {
+            $($(#[doc = $doc])? $variant = $code,)*
+        }
+
+        impl Fault {
+            /// Every fault, in code order (`ALL[i].code() == i`).
+            pub const ALL: [Fault; [$(Fault::$variant),*].len()] = [$(Fault::$variant),*];
+
+            /// The value on the wire ([`Telemetry::fault`]).
+            pub const fn code(self) -> u32 {
+                self as u32
+            }
+
+            /// The fault whose [`code`](Fault::code) is `code`; `None` for a code this
+            /// version does not know.
+            pub const fn from_code(code: u32) -> Option<Fault> {
+                match code {
+                    $($code => Some(Fault::$variant),)*
+                    _ => None,
+                }
+            }
+
+            /// What the CLI calls it: "plant timeout", "joint-limit guard"; "none" for 0.
+            pub const fn name(self) -> &'static str {
+                match self {
+                    $(Fault::$variant => $name,)*
+                }
+            }
+
+            /// The name of its [`fault_code`] constant: "PEER_TIMEOUT" for
+            /// `fault_code::PEER_TIMEOUT` (C: `RTARM_FAULT_CODE_PEER_TIMEOUT`).
+            pub const fn const_name(self) -> &'static str {
+                match self {
+                    $(Fault::$variant => stringify!($constant),)*
+                }
+            }
+
+            /// Short description, as the `fault` row of the Telemetry table in
+            /// `docs/protocol.md` words it: "plant timeout (stale)".
+            pub const fn description(self) -> &'static str {
+                match self {
+                    $(Fault::$variant => $description,)*
+                }
+            }
+
+            /// One sentence on when it is raised (the rustdoc of the variant and of the
+            /// [`fault_code`] constant); empty for [`Fault::None`].
+            pub const fn doc(self) -> &'static str {
+                match self {
+                    $(Fault::$variant => concat!("" $(, $doc)?),)*
+                }
+            }
+        }
+
+        /// The body of [`fault_code`]: `pub const NAME: u32 = code;` per fault.
+        macro_rules! fault_code_constants {
+            () => {
+                $($(#[doc = $doc])? pub const $constant: u32 = $code;)*
+            };
+        }
+    };
+}
+
+faults! {
+    None = 0 {
+        constant: NONE,
+        name: "none",
+        description: "none",
+    }
+    ControlLaw = 1 {
+        constant: CONTROL_LAW,
+        name: "control law",
+        description: "control law",
+        doc: "The control law reported a fault (non-finite input or output, projection failure).",
+    }
+    BadHeader = 2 {
+        constant: BAD_HEADER,
+        name: "bad protocol version or instance",
+        description: "bad header",
+        doc: "A state arrived with a protocol version or instance id that is not ours.",
+    }
+    PeerTimeout = 3 {
+        constant: PEER_TIMEOUT,
+        name: "plant timeout",
+        description: "plant timeout (stale)",
+        doc: "The plant did not publish the expected state within the peer timeout.",
+    }
+    BadSequence = 4 {
+        constant: BAD_SEQUENCE,
+        name: "state out of sequence",
+        description: "out of sequence (repeated or older)",
+        doc: "A state arrived out of sequence.",
+    }
+    PlantFault = 5 {
+        constant: PLANT_FAULT,
+        name: "plant fault",
+        description: "plant fault",
+        doc: "The plant reported a fault in its status bits.",
+    }
+    BadValue = 6 {
+        constant: BAD_VALUE,
+        name: "implausible state value",
+        description: "bad value (non-finite or impossible)",
+        doc: "A state field is not finite or physically impossible.",
+    }
+    CommLost = 7 {
+        constant: COMM_LOST,
+        name: "plant latched communication lost",
+        description: "communication lost (plant latched)",
+        doc: "The plant latched communication-lost (its watchdog); the controller resets it.",
+    }
+    JointGuard = 8 {
+        constant: JOINT_GUARD,
+        name: "joint-limit guard",
+        description: "joint guard",
+        doc: "The joint-limit hard guard tripped.",
+    }
+}
+
 /// Values of [`Telemetry::fault`] (0 = none).
 pub mod fault_code {
-    pub const NONE: u32 = 0;
-    /// The control law reported a fault (non-finite input or output, projection failure).
-    pub const CONTROL_LAW: u32 = 1;
-    /// A state arrived with a protocol version or instance id that is not ours.
-    pub const BAD_HEADER: u32 = 2;
-    /// The plant did not publish the expected state within the peer timeout.
-    pub const PEER_TIMEOUT: u32 = 3;
-    /// A state arrived out of sequence.
-    pub const BAD_SEQUENCE: u32 = 4;
-    /// The plant reported a fault in its status bits.
-    pub const PLANT_FAULT: u32 = 5;
-    /// A state field is not finite or physically impossible.
-    pub const BAD_VALUE: u32 = 6;
-    /// The plant latched communication-lost (its watchdog); the controller resets it.
-    pub const COMM_LOST: u32 = 7;
-    /// The joint-limit hard guard tripped.
-    pub const JOINT_GUARD: u32 = 8;
+    fault_code_constants!();
 }
 
 /// Per-tick telemetry of the controller: the state it saw, the torque it sent,
@@ -229,4 +352,56 @@ pub struct Telemetry {
     /// Control gains in effect this tick, indexed by [`crate::gain`]:
     /// alpha, sigma1, sigma2, k_n, k_y, k_s.
     pub gains: [f64; crate::N_GAINS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fault_codes_are_distinct_and_the_discriminants() {
+        for (i, f) in Fault::ALL.iter().enumerate() {
+            assert_eq!(f.code(), *f as u32, "{f:?}");
+            assert_eq!(f.code() as usize, i, "Fault::ALL is not in code order at {f:?}");
+        }
+        let mut codes: Vec<u32> = Fault::ALL.iter().map(|f| f.code()).collect();
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), Fault::ALL.len(), "two faults share a code");
+    }
+
+    #[test]
+    fn fault_from_code_round_trips_and_rejects_unknown_codes() {
+        for f in Fault::ALL {
+            assert_eq!(Fault::from_code(f.code()), Some(f));
+        }
+        assert_eq!(Fault::from_code(9), None);
+        assert_eq!(Fault::from_code(u32::MAX), None);
+    }
+
+    #[test]
+    fn fault_code_constants_are_the_codes() {
+        assert_eq!(fault_code::NONE, Fault::None.code());
+        assert_eq!(fault_code::CONTROL_LAW, Fault::ControlLaw.code());
+        assert_eq!(fault_code::JOINT_GUARD, Fault::JointGuard.code());
+        assert_eq!(Fault::None.name(), "none");
+    }
+
+    /// `CommLost` is `COMM_LOST`: the constant is the variant in SCREAMING_SNAKE_CASE, and
+    /// the texts are filled in.
+    #[test]
+    fn fault_names_follow_the_variants() {
+        for f in Fault::ALL {
+            let mut screaming = String::new();
+            for (i, c) in format!("{f:?}").chars().enumerate() {
+                if c.is_ascii_uppercase() && i > 0 {
+                    screaming.push('_');
+                }
+                screaming.push(c.to_ascii_uppercase());
+            }
+            assert_eq!(f.const_name(), screaming);
+            assert!(!f.name().is_empty() && !f.description().is_empty(), "{f:?}");
+            assert_eq!(f.doc().is_empty(), f == Fault::None, "{f:?}: doc {:?}", f.doc());
+        }
+    }
 }

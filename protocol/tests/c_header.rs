@@ -1,45 +1,30 @@
-//! The C header of the wire contract, `protocol/include/rtarm_protocol.h`.
+//! The C header of the wire contract, `protocol/include/rtarm_protocol.h`, which the generator
+//! in `xtask/src/c_header.rs` writes (settings in `protocol/cbindgen.toml`).
 //!
-//! * `header_is_up_to_date` generates the header with cbindgen (settings in
-//!   `protocol/cbindgen.toml`) and fails while the checked-in file differs. Regenerate with
+//! * `header_is_up_to_date` fails while the checked-in file differs from what the generator
+//!   makes. Regenerate with
 //!
 //!   ```text
-//!   RTARM_BLESS=1 cargo test -p rtarm-protocol --test c_header
+//!   cargo run -p xtask -- c-header
 //!   ```
 //!
 //! * `header_matches_rust_layout_in_c` writes a C program with the sizes, alignments, field
 //!   offsets, field sizes and constant values that Rust computes (`size_of`, `offset_of!`, the
-//!   constants themselves), compiles it against the header with `cc -std=c11 -Wall -Wextra
-//!   -Werror -pedantic` (a `static_assert` per number) and runs it: it prints the layout it
-//!   sees, which must equal Rust's. `header_compiles_as_cxx` compiles the same program as
-//!   C++17. There is no skip: without a compiler these tests fail (CI has gcc).
+//!   constants themselves), compiles it against the generated header with `cc -std=c11 -Wall
+//!   -Wextra -Werror -pedantic` (a `static_assert` per number) and runs it: it prints the
+//!   layout it sees, which must equal Rust's. `header_compiles_as_cxx` compiles the same
+//!   program as C++17. There is no skip: without a compiler these tests fail (CI has gcc).
 //! * `tables_cover_the_whole_contract` fails when a wire type, a field or a constant is added
 //!   to `protocol/src` but not to the tables below, so the C check never silently covers less
 //!   than the contract.
-//!
-//! Why the generator is more than `cbindgen --config cbindgen.toml`: cbindgen has one
-//! namespace for all items and drops the path of a module, so `state_status::SHUTDOWN` and
-//! `command_flags::SHUTDOWN` would both be `SHUTDOWN` and one of them would be lost
-//! ("Conflicting name for constant"). So the generator reads the crate's source with syn and
-//! runs cbindgen once per namespace: once per inline constants module (prefix
-//! `RTARM_<MODULE>_`), once for the crate root's constants (prefix `RTARM_`) and once for the
-//! `#[repr(C)]` types (prefix `rtarm_`, which also writes the banner, the include guard and
-//! the includes, and takes the constants as its `after_includes`). cbindgen skips string
-//! constants (`&str`, `[&str; N]`, as `gain::NAMES`); the generator writes those itself, as a
-//! string literal or a brace initializer macro. Any other constant cbindgen skips (it does,
-//! silently, e.g. for `usize::MAX`) makes the C check fail to compile.
 
-use cbindgen::{Builder, Config, ItemType};
-use quote::quote;
 use rtarm_protocol::*;
 use std::fmt::Write as _;
 use std::fs;
 use std::mem::{align_of, offset_of, size_of};
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
-
-const BLESS_COMMAND: &str = "RTARM_BLESS=1 cargo test -p rtarm-protocol --test c_header";
+use xtask::c_header::{self, REGENERATE_COMMAND};
 
 // ---------------------------------------------------------------------------------------------
 // What Rust says: every wire type with every field, and every constant. Kept complete by
@@ -166,7 +151,11 @@ fn wire_types() -> Vec<TypeLayout> {
 }
 
 fn constants() -> Vec<Constant> {
-    constants! {
+    let faults = Fault::ALL.iter().map(|f| Constant {
+        path: format!("fault_code::{}", f.const_name()),
+        value: f.code().to_value(),
+    });
+    let mut constants = constants! {
         N_JOINTS, N_TASK, N_PARAMS, PROTOCOL_VERSION, INSTANCE_MAX_LEN, N_GAINS, PARAM_NO_FIELD,
         PARAM_REASON_LEN,
         state_status::SAFE_TORQUE, state_status::COMM_LOST, state_status::PLANT_FAULT,
@@ -176,9 +165,6 @@ fn constants() -> Vec<Constant> {
         telemetry_flags::PROJECTION_ACTIVE, telemetry_flags::DEADLINE_MISSED,
         telemetry_flags::SAFE_COMMAND, telemetry_flags::FINAL, telemetry_flags::HOLDING,
         telemetry_flags::RESYNC,
-        fault_code::NONE, fault_code::CONTROL_LAW, fault_code::BAD_HEADER,
-        fault_code::PEER_TIMEOUT, fault_code::BAD_SEQUENCE, fault_code::PLANT_FAULT,
-        fault_code::BAD_VALUE, fault_code::COMM_LOST, fault_code::JOINT_GUARD,
         lockstep_service::SUBSCRIBER_MAX_BUFFER_SIZE, lockstep_service::HISTORY_SIZE,
         lockstep_service::SAFE_OVERFLOW, lockstep_service::MAX_PUBLISHERS,
         lockstep_service::MAX_SUBSCRIBERS, lockstep_service::MAX_NODES,
@@ -202,7 +188,9 @@ fn constants() -> Vec<Constant> {
         service_suffix::COMMAND_READY, service_suffix::TELEMETRY, service_suffix::PARAMS,
         type_name::HEADER, type_name::JOINT_STATE, type_name::TORQUE_COMMAND,
         type_name::TELEMETRY, type_name::PARAM_REQUEST, type_name::PARAM_RESPONSE,
-    }
+    };
+    constants.extend(faults);
+    constants
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -212,29 +200,18 @@ fn constants() -> Vec<Constant> {
 #[test]
 fn header_is_up_to_date() {
     let generated = &generated().header;
-    let path = header_path();
-    let current = fs::read_to_string(&path).ok();
-    if std::env::var("RTARM_BLESS").as_deref() == Ok("1") {
-        if current.as_deref() != Some(generated.as_str()) {
-            fs::create_dir_all(path.parent().unwrap()).unwrap();
-            fs::write(&path, generated)
-                .unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
-            eprintln!("wrote {}", path.display());
-        }
-        return;
-    }
-    let Some(current) = current else {
+    let path = c_header::header_path(&xtask::workspace_root());
+    let Ok(current) = fs::read_to_string(&path) else {
         panic!(
-            "{} is missing. Generate it with:\n\n    {BLESS_COMMAND}\n",
+            "{} is missing. Generate it with:\n\n    {REGENERATE_COMMAND}\n",
             path.display()
         );
     };
-    if current != *generated {
-        let (line, old, new) = first_difference(&current, generated);
+    if let Some(difference) = c_header::first_difference(&current, generated) {
         panic!(
-            "{} is stale: it is not what cbindgen generates from protocol/src and \
-             protocol/cbindgen.toml (first difference at line {line}:\n  checked in: {old:?}\n  \
-             generated:  {new:?}).\nRegenerate it with:\n\n    {BLESS_COMMAND}\n\nand commit it.",
+            "{} is stale: it is not what the generator (xtask/src/c_header.rs) makes from \
+             protocol/src and protocol/cbindgen.toml ({difference}).\nRegenerate it with:\n\n    \
+             {REGENERATE_COMMAND}\n\nand commit it.",
             path.display()
         );
     }
@@ -245,7 +222,7 @@ fn header_banner_says_generated_and_has_the_version() {
     let header = &generated().header;
     let banner = &header[..header.find("\n */\n").expect("the header has no banner")];
     assert!(banner.contains("GENERATED FILE, DO NOT EDIT"), "{banner}");
-    assert!(banner.contains(BLESS_COMMAND), "{banner}");
+    assert!(banner.contains(REGENERATE_COMMAND), "{banner}");
     assert!(
         banner.contains(&format!("(protocol version {PROTOCOL_VERSION})")),
         "the banner lacks the protocol version:\n{banner}"
@@ -257,7 +234,7 @@ fn header_banner_says_generated_and_has_the_version() {
 
 #[test]
 fn tables_cover_the_whole_contract() {
-    let generated = generated();
+    let contract = &generated().contract;
     let mut wrong = Vec::new();
 
     let table: Vec<(String, Vec<String>)> = wire_types()
@@ -269,7 +246,7 @@ fn tables_cover_the_whole_contract() {
             )
         })
         .collect();
-    let source = &generated.types;
+    let source = &contract.types;
     for (name, fields) in source {
         match table.iter().find(|(n, _)| n == name) {
             None => wrong.push(format!("wire type {name} is missing from wire_types()")),
@@ -290,7 +267,7 @@ fn tables_cover_the_whole_contract() {
     }
 
     let table: Vec<String> = constants().into_iter().map(|c| c.path).collect();
-    let source = &generated.constants;
+    let source = &contract.constants;
     for path in source {
         if !table.contains(path) {
             wrong.push(format!("constant {path} is missing from constants()"));
@@ -307,7 +284,7 @@ fn tables_cover_the_whole_contract() {
     assert!(
         wrong.is_empty(),
         "the tables of protocol/tests/c_header.rs do not match protocol/src:\n  {}\nUpdate \
-         wire_types() / constants() there (and regenerate the header: {BLESS_COMMAND}).",
+         wire_types() / constants() there (and regenerate the header: {REGENERATE_COMMAND}).",
         wrong.join("\n  ")
     );
 }
@@ -334,8 +311,11 @@ fn header_matches_rust_layout_in_c() {
     let printed = String::from_utf8(output.stdout).unwrap();
     let expected = expected_printout();
     if printed != expected {
-        let (line, c, rust) = first_difference(&printed, &expected);
-        panic!("the C program sees another layout than Rust, line {line}:\n  C:    {c:?}\n  Rust: {rust:?}");
+        let d = c_header::first_difference(&printed, &expected).unwrap();
+        panic!(
+            "the C program sees another layout than Rust, line {}:\n  C:    {:?}\n  Rust: {:?}",
+            d.line, d.old, d.new
+        );
     }
 }
 
@@ -529,506 +509,23 @@ fn assert_compiled(output: &Output, compiler: &str, language: &str) {
         "the {language} check program does not compile with `{compiler}`: the header does not \
          match the Rust layout or constants (the static_assert message names the Rust value), \
          or it is not valid {language}. If the header is stale, regenerate it first: \
-         {BLESS_COMMAND}\n{}",
+         {REGENERATE_COMMAND}\n{}",
         String::from_utf8_lossy(&output.stderr)
     );
 }
 
-fn first_difference<'a>(a: &'a str, b: &'a str) -> (usize, &'a str, &'a str) {
-    let (mut a_lines, mut b_lines) = (a.lines(), b.lines());
-    for line in 1.. {
-        match (a_lines.next(), b_lines.next()) {
-            (Some(x), Some(y)) if x == y => continue,
-            (None, None) => return (line, "", ""), // differ only in the final newline
-            (x, y) => {
-                return (
-                    line,
-                    x.unwrap_or("<end of file>"),
-                    y.unwrap_or("<end of file>"),
-                )
-            }
-        }
-    }
-    unreachable!()
-}
-
-fn header_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("include/rtarm_protocol.h")
-}
-
-// ---------------------------------------------------------------------------------------------
-// The generator.
-// ---------------------------------------------------------------------------------------------
-
+/// What the generator makes, once per test binary.
 struct Generated {
     header: String,
-    /// The `#[repr(C)]` types the generator found, with their fields.
-    types: Vec<(String, Vec<String>)>,
-    /// The constants it found, as `NAME` / `module::NAME`.
-    constants: Vec<String>,
+    contract: c_header::Contract,
 }
 
 fn generated() -> &'static Generated {
     static GENERATED: OnceLock<Generated> = OnceLock::new();
     GENERATED.get_or_init(|| {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let krate = Crate::read(&root.join("src"));
-        let header = generate(&krate, &root.join("cbindgen.toml"));
-        Generated {
-            header,
-            types: krate
-                .types
-                .iter()
-                .map(|t| (t.name.clone(), t.fields.clone()))
-                .collect(),
-            constants: krate
-                .namespaces
-                .iter()
-                .flat_map(|ns| {
-                    ns.consts
-                        .iter()
-                        .map(|c| rust_path(&ns.path, &c.ident.to_string()))
-                })
-                .collect(),
-        }
+        let root = xtask::workspace_root();
+        let header = c_header::generate(&root).unwrap_or_else(|e| panic!("{e:#}"));
+        let contract = c_header::contract(&root).unwrap_or_else(|e| panic!("{e:#}"));
+        Generated { header, contract }
     })
-}
-
-/// The public API of the crate as the header sees it.
-struct Crate {
-    /// `[0]` is the crate root (with the private file modules it glob re-exports, as
-    /// `messages`, `names`, `params`); then each public module, in source order.
-    namespaces: Vec<Namespace>,
-    /// The `#[repr(C)]` types, all at the crate root, in source order.
-    types: Vec<WireType>,
-}
-
-struct Namespace {
-    /// Module path below the crate root; empty for the root.
-    path: Vec<String>,
-    doc: Vec<String>,
-    consts: Vec<syn::ItemConst>,
-}
-
-struct WireType {
-    name: String,
-    fields: Vec<String>,
-    item: syn::Item,
-}
-
-fn rust_path(module: &[String], name: &str) -> String {
-    module.iter().map(|m| format!("{m}::")).collect::<String>() + name
-}
-
-impl Crate {
-    fn read(src: &Path) -> Crate {
-        let mut krate = Crate {
-            namespaces: vec![Namespace {
-                path: vec![],
-                doc: vec![],
-                consts: vec![],
-            }],
-            types: vec![],
-        };
-        krate.read_file(&src.join("lib.rs"), src, &[]);
-        krate
-    }
-
-    /// `submodules`: the directory of the file's `mod x;` files (`src/` for lib.rs,
-    /// `src/messages/` for messages.rs).
-    fn read_file(&mut self, file: &Path, submodules: &Path, path: &[String]) {
-        let text =
-            fs::read_to_string(file).unwrap_or_else(|e| panic!("reading {}: {e}", file.display()));
-        let ast = syn::parse_file(&text).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
-        self.read_items(&ast.items, file, submodules, path);
-    }
-
-    fn read_items(&mut self, items: &[syn::Item], file: &Path, submodules: &Path, path: &[String]) {
-        let ns = self.namespace_index(path);
-        let unsupported = |what: &str| -> ! {
-            panic!(
-                "{}: {what} in {}: protocol/tests/c_header.rs does not know how to put this \
-                 into the C header; teach it",
-                file.display(),
-                if path.is_empty() {
-                    "the crate root".to_string()
-                } else {
-                    path.join("::")
-                }
-            )
-        };
-        let glob_reexports: Vec<String> = items.iter().filter_map(glob_reexport).collect();
-        let mut files = Vec::new();
-        for item in items {
-            match item {
-                syn::Item::Mod(m) => {
-                    if cfg(&m.attrs, file) == Cfg::Test {
-                        continue;
-                    }
-                    let name = m.ident.to_string();
-                    let public = matches!(m.vis, syn::Visibility::Public(_));
-                    let flattened = !public && glob_reexports.contains(&name);
-                    if !public && !flattened {
-                        continue; // not part of the API
-                    }
-                    let sub_path = if flattened {
-                        path.to_vec()
-                    } else {
-                        let mut p = path.to_vec();
-                        p.push(name.clone());
-                        let i = self.namespace_index(&p);
-                        self.namespaces[i].doc = doc(&m.attrs);
-                        p
-                    };
-                    match &m.content {
-                        Some((_, inner)) => {
-                            self.read_items(inner, file, &submodules.join(&name), &sub_path)
-                        }
-                        None => files.push((name, sub_path)),
-                    }
-                }
-                syn::Item::Const(c) if matches!(c.vis, syn::Visibility::Public(_)) => {
-                    if cfg(&c.attrs, file) == Cfg::Test {
-                        continue;
-                    }
-                    self.namespaces[ns].consts.push(c.clone());
-                }
-                syn::Item::Struct(s) if is_repr_c(&s.attrs) => {
-                    if !path.is_empty() {
-                        unsupported(&format!("#[repr(C)] struct {}", s.ident));
-                    }
-                    let fields = match &s.fields {
-                        syn::Fields::Named(f) => f
-                            .named
-                            .iter()
-                            .map(|f| f.ident.as_ref().unwrap().to_string())
-                            .collect(),
-                        _ => unsupported(&format!("#[repr(C)] tuple struct {}", s.ident)),
-                    };
-                    self.types.push(WireType {
-                        name: s.ident.to_string(),
-                        fields,
-                        item: item.clone(),
-                    });
-                }
-                syn::Item::Enum(e) if is_repr_c(&e.attrs) => {
-                    unsupported(&format!("#[repr] enum {}", e.ident))
-                }
-                syn::Item::Union(u) if is_repr_c(&u.attrs) => {
-                    unsupported(&format!("#[repr] union {}", u.ident))
-                }
-                syn::Item::Type(t) if matches!(t.vis, syn::Visibility::Public(_)) => {
-                    unsupported(&format!("type alias {}", t.ident))
-                }
-                syn::Item::Static(s) if matches!(s.vis, syn::Visibility::Public(_)) => {
-                    unsupported(&format!("static {}", s.ident))
-                }
-                syn::Item::ForeignMod(_) => unsupported("an extern block"),
-                syn::Item::Impl(i)
-                    if i.items.iter().any(|i| {
-                        matches!(i, syn::ImplItem::Const(c)
-                            if matches!(c.vis, syn::Visibility::Public(_)))
-                    }) =>
-                {
-                    unsupported("an associated constant")
-                }
-                syn::Item::Macro(m) if m.mac.path.is_ident("bitflags") => {
-                    unsupported("a bitflags! type")
-                }
-                _ => {}
-            }
-        }
-        for (name, sub_path) in files {
-            // `mod x;` is `x.rs` or `x/mod.rs` in `submodules`; its own `mod y;` are in `x/`.
-            let (flat, nested) = (
-                submodules.join(format!("{name}.rs")),
-                submodules.join(&name).join("mod.rs"),
-            );
-            let found = [flat.clone(), nested.clone()]
-                .into_iter()
-                .find(|f| f.exists());
-            let Some(found) = found else {
-                panic!(
-                    "{}: found neither {} nor {}",
-                    file.display(),
-                    flat.display(),
-                    nested.display()
-                )
-            };
-            self.read_file(&found, &submodules.join(&name), &sub_path);
-        }
-    }
-
-    fn namespace_index(&mut self, path: &[String]) -> usize {
-        if let Some(i) = self.namespaces.iter().position(|n| n.path == path) {
-            return i;
-        }
-        self.namespaces.push(Namespace {
-            path: path.to_vec(),
-            doc: vec![],
-            consts: vec![],
-        });
-        self.namespaces.len() - 1
-    }
-}
-
-#[derive(PartialEq)]
-enum Cfg {
-    None,
-    Test,
-}
-
-fn cfg(attrs: &[syn::Attribute], file: &Path) -> Cfg {
-    let mut result = Cfg::None;
-    for attr in attrs.iter().filter(|a| a.path().is_ident("cfg")) {
-        let is_test = attr.parse_args::<syn::Ident>().is_ok_and(|i| i == "test");
-        assert!(
-            is_test,
-            "{}: a #[cfg] other than cfg(test) on a public item: the C header has no such \
-             condition (teach protocol/tests/c_header.rs)",
-            file.display()
-        );
-        result = Cfg::Test;
-    }
-    result
-}
-
-/// `pub use name::*;` or `pub use self::name::*;` re-exports module `name` flat.
-fn glob_reexport(item: &syn::Item) -> Option<String> {
-    let syn::Item::Use(u) = item else { return None };
-    if !matches!(u.vis, syn::Visibility::Public(_)) {
-        return None;
-    }
-    let mut tree = &u.tree;
-    if let syn::UseTree::Path(p) = tree {
-        if p.ident == "self" {
-            tree = &p.tree;
-        }
-    }
-    match tree {
-        syn::UseTree::Path(p) if matches!(*p.tree, syn::UseTree::Glob(_)) => {
-            Some(p.ident.to_string())
-        }
-        _ => None,
-    }
-}
-
-fn is_repr_c(attrs: &[syn::Attribute]) -> bool {
-    attrs.iter().filter(|a| a.path().is_ident("repr")).any(|a| {
-        let mut c = false;
-        let _ = a.parse_nested_meta(|m| {
-            c |= m.path.is_ident("C") || m.path.is_ident("transparent");
-            if m.input.peek(syn::token::Paren) {
-                let _args; // align(8), packed(2)
-                syn::parenthesized!(_args in m.input);
-            }
-            Ok(())
-        });
-        c
-    })
-}
-
-fn doc(attrs: &[syn::Attribute]) -> Vec<String> {
-    attrs
-        .iter()
-        .filter(|a| a.path().is_ident("doc"))
-        .filter_map(|a| match &a.meta {
-            syn::Meta::NameValue(syn::MetaNameValue {
-                value:
-                    syn::Expr::Lit(syn::ExprLit {
-                        lit: syn::Lit::Str(s),
-                        ..
-                    }),
-                ..
-            }) => Some(s.value()),
-            _ => None,
-        })
-        .flat_map(|s| {
-            s.lines()
-                .map(|l| l.strip_prefix(' ').unwrap_or(l).to_string())
-                .collect::<Vec<_>>()
-        })
-        .collect()
-}
-
-/// A C comment: `/**` (as cbindgen's `documentation_style = "doxy"`) for an item's
-/// documentation, `/*` for a section heading.
-fn c_comment(open: &str, lines: &[String]) -> String {
-    let mut out = format!("{open}\n");
-    for line in lines {
-        let line = line.replace("*/", "* /");
-        if line.is_empty() {
-            out.push_str(" *\n");
-        } else {
-            writeln!(out, " * {line}").unwrap();
-        }
-    }
-    out.push_str(" */\n");
-    out
-}
-
-/// `&str` and `[&str; N]` constants, which cbindgen skips.
-fn is_string_type(ty: &syn::Type) -> bool {
-    match ty {
-        syn::Type::Reference(r) => matches!(&*r.elem, syn::Type::Path(p) if p.path.is_ident("str")),
-        syn::Type::Array(a) => is_string_type(&a.elem),
-        _ => false,
-    }
-}
-
-fn c_string(s: &str) -> String {
-    let mut out = String::from("\"");
-    for b in s.bytes() {
-        match b {
-            b'"' => out.push_str("\\\""),
-            b'\\' => out.push_str("\\\\"),
-            b' '..=b'~' => out.push(b as char),
-            _ => write!(out, "\\{b:03o}").unwrap(),
-        }
-    }
-    out.push('"');
-    out
-}
-
-/// The generator's own rendering of a string constant: `#define NAME "text"`, or for an
-/// array of strings a brace initializer, `#define NAME { "a", "b" }`.
-fn string_constant(c: &syn::ItemConst, c_name: &str) -> String {
-    let string = |e: &syn::Expr| match e {
-        syn::Expr::Lit(syn::ExprLit {
-            lit: syn::Lit::Str(s),
-            ..
-        }) => c_string(&s.value()),
-        _ => panic!("{c_name}: only string literals are supported in string constants"),
-    };
-    let mut doc = doc(&c.attrs);
-    let value = match &*c.expr {
-        syn::Expr::Array(a) => {
-            let n = a.elems.len();
-            doc.push(format!(
-                "(An initializer: `static const char *const names[{n}] = {c_name};`.)"
-            ));
-            format!(
-                "{{ {} }}",
-                a.elems.iter().map(string).collect::<Vec<_>>().join(", ")
-            )
-        }
-        e => string(e),
-    };
-    format!("{}#define {c_name} {value}\n", c_comment("/**", &doc))
-}
-
-/// Runs cbindgen on `source` (Rust items) with `config`.
-fn cbindgen(config: Config, source: String, scratch: &Path, name: &str) -> String {
-    let file = scratch.join(format!("{name}.rs"));
-    fs::write(&file, source).unwrap();
-    let bindings = Builder::new()
-        .with_config(config)
-        .with_src(&file)
-        .generate()
-        .unwrap_or_else(|e| panic!("cbindgen on {name}: {e}"));
-    let mut out = Vec::new();
-    bindings.write(&mut out);
-    String::from_utf8(out).unwrap()
-}
-
-fn generate(krate: &Crate, config_file: &Path) -> String {
-    let base = Config::from_file(config_file).unwrap_or_else(|e| panic!("{e}"));
-    let type_prefix = base
-        .export
-        .prefix
-        .clone()
-        .expect("cbindgen.toml: [export] prefix is unset");
-    assert!(
-        base.export.renaming_overrides_prefixing,
-        "cbindgen.toml: [export] renaming_overrides_prefixing must be true (the constants' names \
-         are final)"
-    );
-    let const_prefix = type_prefix.to_uppercase();
-    let scratch = tempfile::tempdir().unwrap();
-
-    // The constants, one cbindgen pass per namespace.
-    let mut constants = String::new();
-    let mut root_renames = Vec::new();
-    for (i, ns) in krate.namespaces.iter().enumerate() {
-        if ns.consts.is_empty() {
-            continue;
-        }
-        let prefix: String = std::iter::once(const_prefix.clone())
-            .chain(ns.path.iter().map(|m| format!("{}_", m.to_uppercase())))
-            .collect();
-        if ns.path.is_empty() {
-            root_renames = ns.consts.iter().map(|c| c.ident.to_string()).collect();
-        } else {
-            let mut heading = vec![format!("rtarm_protocol::{}", ns.path.join("::"))];
-            if !ns.doc.is_empty() {
-                heading.push(String::new());
-                heading.extend(ns.doc.iter().cloned());
-            }
-            write!(constants, "\n{}", c_comment("/*", &heading)).unwrap();
-        }
-        let (strings, plain): (Vec<_>, Vec<_>) = ns
-            .consts
-            .iter()
-            .cloned()
-            .partition(|c| is_string_type(&c.ty));
-        if !plain.is_empty() {
-            let mut config = base.clone();
-            config.header = None;
-            config.include_guard = None;
-            config.pragma_once = false;
-            config.autogen_warning = None;
-            config.include_version = false;
-            config.package_version = false;
-            config.no_includes = true;
-            config.sys_includes.clear();
-            config.includes.clear();
-            config.after_includes = None;
-            config.trailer = None;
-            config.export.prefix = Some(prefix.clone());
-            config.export.item_types = vec![ItemType::Constants];
-            config.export.rename.clear();
-            let text = cbindgen(
-                config,
-                quote!(#(#plain)*).to_string(),
-                scratch.path(),
-                &format!("ns{i}"),
-            );
-            write!(constants, "\n{}", text.trim_start_matches('\n')).unwrap();
-        }
-        for c in &strings {
-            write!(
-                constants,
-                "\n{}",
-                string_constant(c, &format!("{prefix}{}", c.ident))
-            )
-            .unwrap();
-        }
-    }
-
-    // The types, with the banner, include guard and includes; the constants go after the
-    // includes. Array lengths name the root constants: give them their C names.
-    let banner = base
-        .header
-        .clone()
-        .expect("cbindgen.toml: header (the banner) is unset");
-    assert!(
-        banner.contains("@PROTOCOL_VERSION@"),
-        "cbindgen.toml: the banner lacks @PROTOCOL_VERSION@"
-    );
-    let mut config = base.clone();
-    config.header = Some(banner.replace("@PROTOCOL_VERSION@", &PROTOCOL_VERSION.to_string()));
-    config.after_includes = Some(constants.trim_end().to_string());
-    config.export.item_types = vec![ItemType::Structs];
-    config.export.include = krate.types.iter().map(|t| t.name.clone()).collect();
-    config.export.rename = root_renames
-        .iter()
-        .map(|n| (n.clone(), format!("{const_prefix}{n}")))
-        .collect();
-    let types: Vec<&syn::Item> = krate.types.iter().map(|t| &t.item).collect();
-    cbindgen(
-        config,
-        quote!(#(#types)*).to_string(),
-        scratch.path(),
-        "types",
-    )
 }

@@ -19,8 +19,8 @@
 use anyhow::{bail, ensure, Context, Result};
 use hdrhistogram::Histogram;
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::{default_wake, locate_binaries, run_ipc, IpcRunOptions};
-use rtarm_launcher::scenario::Scenario;
+use rtarm_scenario::ipc_run::{default_wake, locate_binaries, run_ipc, IpcRunOptions};
+use rtarm_scenario::scenario::Scenario;
 use rtarm_system_tests::{paper_scenario, Domain};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -12,7 +12,7 @@
 
 use anyhow::{bail, Context, Result};
 use rtarm_ipc::{clock, open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{Instance, Telemetry};
 use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::{Duration, Instant};

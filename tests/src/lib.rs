@@ -4,6 +4,7 @@
 //! [`Domain::assert_no_residue`] checks that nothing of the test is left in
 //! `/dev/shm` or under the root path.
 
+pub mod config_case;
 pub mod python;
 
 use rtarm_ipc::IpcConfig;
@@ -61,9 +62,9 @@ impl Drop for Domain {
 }
 
 /// The paper scenario with k_s = 2, optionally shortened.
-pub fn paper_scenario(duration_s: Option<f64>) -> rtarm_launcher::scenario::Scenario {
+pub fn paper_scenario(duration_s: Option<f64>) -> rtarm_scenario::scenario::Scenario {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/scenarios/paper-ks2.toml");
-    let mut s = rtarm_launcher::scenario::Scenario::load(Path::new(path)).expect("paper scenario loads");
+    let mut s = rtarm_scenario::scenario::Scenario::load(Path::new(path)).expect("paper scenario loads");
     if let Some(d) = duration_s {
         s.duration_s = d;
     }
@@ -149,8 +150,8 @@ pub fn spawn_wrapped(d: &Domain, wrapper: &[&str], bin: &Path, name: &str, confi
 
 /// Options of a two-process run of `pacing` in this domain, with the default
 /// wake-up strategies and the built binaries.
-pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_launcher::ipc_run::IpcRunOptions {
-    use rtarm_launcher::ipc_run::{default_realtime, default_wake, locate_binaries, IpcRunOptions};
+pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_scenario::ipc_run::IpcRunOptions {
+    use rtarm_scenario::ipc_run::{default_realtime, default_wake, locate_binaries, IpcRunOptions};
     let (daemon_bin, plant_bin) = locate_binaries().expect("binaries are built");
     let (daemon_wake, plant_wake) = default_wake(pacing);
     let (daemon_rt, plant_rt) = default_realtime(pacing);
@@ -173,8 +174,8 @@ pub fn ipc_options(d: &Domain, pacing: rtarm_ipc::Pacing) -> rtarm_launcher::ipc
 /// Asserts that the ticks of an IPC run equal the in-process trace bit for bit
 /// (Debug formatting of f64 is exact, so equal strings mean equal bits,
 /// including the sign of zero).
-pub fn assert_bit_identical(ipc: &[rtarm_protocol::Telemetry], inproc: &rtarm_launcher::runner::Trace) {
-    use rtarm_launcher::log_trace::sample_from_wire;
+pub fn assert_bit_identical(ipc: &[rtarm_protocol::Telemetry], inproc: &rtarm_scenario::runner::Trace) {
+    use rtarm_scenario::log_trace::sample_from_wire;
     assert_eq!(ipc.len(), inproc.samples.len(), "tick count");
     for (k, (w, s)) in ipc.iter().zip(&inproc.samples).enumerate() {
         assert_eq!(format!("{:?}", sample_from_wire(w)), format!("{s:?}"), "tick {k} differs");
@@ -201,7 +202,7 @@ pub fn record_run(
     plant_cfg: &rtarm_plant_sim::config::PlantSimConfig,
     daemon_wrapper: &[&str],
 ) -> Recorded {
-    let (_, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (_, plant_bin) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     record_run_with(d, daemon_cfg, daemon_wrapper, std::time::Duration::from_secs(10), || spawn(d, &plant_bin, "plant", plant_cfg))
 }
 
@@ -216,7 +217,7 @@ pub fn record_run_with(
     start_plant: impl FnOnce() -> Proc,
 ) -> Recorded {
     use rtarm_ipc::{Inbox, PubSubSettings, Received, WakeStrategy};
-    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (daemon_bin, _) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     let instance = rtarm_protocol::Instance::new(&d.instance).unwrap();
     let node = rtarm_ipc::open_node(&daemon_cfg.ipc, "test-recorder").unwrap();
     let inbox = Inbox::<rtarm_protocol::Telemetry>::open(

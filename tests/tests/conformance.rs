@@ -4,8 +4,8 @@
 //! independent, only that one). Each case asserts on the `--json` report check
 //! by check, not only on the exit status.
 
-use rtarm_launcher::conformance::{check, Report};
-use rtarm_launcher::ipc_run::{locate_binaries, locate_binary};
+use rtarm_conformance::{check, Report};
+use rtarm_scenario::ipc_run::{locate_binaries, locate_binary};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -47,7 +47,7 @@ struct Outcome {
 }
 
 impl Outcome {
-    fn get(&self, name: &str) -> &rtarm_launcher::conformance::Check {
+    fn get(&self, name: &str) -> &rtarm_conformance::Check {
         self.report.check(name).unwrap_or_else(|| panic!("no check {name} in the report:\n{}", self.stdout))
     }
 

@@ -5,7 +5,7 @@
 //! dead process's iceoryx2 resources are cleaned up and nothing is left.
 
 use rtarm_ipc::{clock, open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{fault_code, state_status, telemetry_flags, Instance, JointState, Telemetry};
 use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::Duration;

@@ -162,24 +162,60 @@ fn units_carry_the_real_time_and_shared_memory_settings_and_match_the_configs() 
     assert!(!target.get("Unit", "Description").is_empty());
 }
 
-fn systemd_analyze() -> Option<PathBuf> {
+/// systemd-analyze from PATH or /usr/bin; a prerequisite (.ci/run installs it): its absence fails the test.
+fn systemd_analyze() -> PathBuf {
     let candidates = std::env::var_os("PATH")
         .map(|p| std::env::split_paths(&p).map(|d| d.join("systemd-analyze")).collect::<Vec<_>>())
         .unwrap_or_default();
-    candidates.into_iter().chain([PathBuf::from("/usr/bin/systemd-analyze")]).find(|p| p.is_file())
+    candidates.into_iter().chain([PathBuf::from("/usr/bin/systemd-analyze")]).find(|p| p.is_file()).unwrap_or_else(|| {
+        panic!("systemd-analyze is not in PATH or /usr/bin: install the Debian package systemd (apt-get install systemd), as .ci/run does")
+    })
+}
+
+/// A tool at a fixed path, which the test needs; `package` is the Debian package that ships it.
+fn require_tool(path: &str, package: &str) {
+    assert!(Path::new(path).is_file(), "{path} is missing: install the Debian package {package} (apt-get install {package})");
+}
+
+/// The rtarm launcher next to the daemon, where `cargo test --workspace` builds it.
+fn require_launcher_binary(daemon_bin: &Path) {
+    let rtarm = daemon_bin.with_file_name("rtarm");
+    assert!(
+        rtarm.is_file(),
+        "the rtarm launcher binary is not built at {}: build it with `cargo build --release -p rtarm-launcher` \
+         (`cargo test --workspace --release` builds it)",
+        rtarm.display()
+    );
 }
 
 fn user_exists(name: &str) -> bool {
     Command::new("getent").args(["passwd", name]).output().is_ok_and(|o| o.status.success())
 }
 
+/// CAP_SYS_RESOURCE, capability number 24 (linux/capability.h).
+const CAP_SYS_RESOURCE: u32 = 24;
+
+/// Whether this process holds capability `cap` in its effective set (/proc/self/status CapEff).
+fn effective_capability(cap: u32) -> bool {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap();
+    let hex = status.lines().find_map(|l| l.strip_prefix("CapEff:")).expect("CapEff in /proc/self/status").trim();
+    u64::from_str_radix(hex, 16).unwrap() & (1 << cap) != 0
+}
+
+/// (soft, hard) of this process's RLIMIT_RTPRIO and RLIMIT_MEMLOCK.
+fn rtprio_and_memlock_limits() -> [(libc::rlim_t, libc::rlim_t); 2] {
+    [libc::RLIMIT_RTPRIO, libc::RLIMIT_MEMLOCK].map(|res| {
+        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        // SAFETY: r is a valid rlimit to write to.
+        assert_eq!(unsafe { libc::getrlimit(res, &mut r) }, 0, "getrlimit: {}", std::io::Error::last_os_error());
+        (r.rlim_cur, r.rlim_max)
+    })
+}
+
 #[test]
 fn units_pass_systemd_analyze_verify() {
-    let Some(analyze) = systemd_analyze() else {
-        eprintln!("SKIPPED: systemd-analyze is not installed here (package systemd); the units were not verified");
-        return;
-    };
-    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let analyze = systemd_analyze();
+    let (daemon_bin, plant_bin) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     let dir = tempfile::tempdir().unwrap();
     // `verify` checks that ExecStart= is executable: point it at the built
     // binaries. It does not look the user up (systemd 252); where it might and
@@ -216,10 +252,9 @@ fn units_pass_systemd_analyze_verify() {
     for name in ["rtarm-daemon.service", "rtarm-plant-sim.service"] {
         let out = Command::new(&analyze).args(["security", "--offline=yes", "--no-pager"]).arg(dir.path().join(name)).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-        let Some(line) = text.lines().find(|l| l.contains("Overall exposure level")) else {
-            eprintln!("systemd-analyze security --offline gave no rating for {name}:\n{text}");
-            continue;
-        };
+        let line = text.lines().find(|l| l.contains("Overall exposure level")).unwrap_or_else(|| {
+            panic!("systemd-analyze security --offline gave no rating for {name} (needs systemd >= 250):\n{text}")
+        });
         eprintln!("{}", line.trim());
         let score: f64 = line.split(':').nth(1).and_then(|r| r.split_whitespace().next()).and_then(|v| v.parse().ok()).unwrap();
         assert!(score <= 2.5, "{name}: exposure {score} (was 1.7-1.8 when written): {line}");
@@ -276,10 +311,8 @@ fn traced_calls(log: &str) -> (BTreeSet<String>, BTreeSet<String>) {
 
 #[test]
 fn the_system_call_filter_admits_every_call_of_a_deployed_run() {
-    let (Some(analyze), true) = (systemd_analyze(), Path::new("/usr/bin/strace").is_file()) else {
-        eprintln!("SKIPPED: needs systemd-analyze and /usr/bin/strace; the filter was not checked against a run");
-        return;
-    };
+    let analyze = systemd_analyze();
+    require_tool("/usr/bin/strace", "strace");
     let mut allowed = BTreeSet::new();
     syscall_set(&analyze, "@system-service", &mut allowed);
     assert!(allowed.contains("mlockall") && allowed.contains("sched_setscheduler") && allowed.len() > 200);
@@ -307,7 +340,7 @@ fn the_system_call_filter_admits_every_call_of_a_deployed_run() {
     }
     dc.run.ticks = Some(1500);
     pc.run.ticks = Some(1500);
-    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (daemon_bin, plant_bin) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     let sock_path = d.work.path().join("notify.sock");
     let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
     let mut procs = Vec::new();
@@ -356,7 +389,7 @@ fn the_system_call_filter_admits_every_call_of_a_deployed_run() {
 // ---- deploy/install.sh ----------------------------------------------------------------
 
 fn install(args: &[&str]) -> (bool, String) {
-    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (daemon_bin, _) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     let from = daemon_bin.parent().unwrap();
     let out = Command::new("bash").arg(format!("{DEPLOY}/install.sh")).arg("--from").arg(from).args(args).output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -383,11 +416,8 @@ fn files_under(base: &Path) -> BTreeSet<PathBuf> {
 
 #[test]
 fn install_sh_is_idempotent_keeps_edited_configs_and_enables_nothing() {
-    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
-    if !daemon_bin.with_file_name("rtarm").is_file() {
-        eprintln!("SKIPPED: the rtarm launcher binary is not built next to {}", daemon_bin.display());
-        return;
-    }
+    let (daemon_bin, _) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
+    require_launcher_binary(&daemon_bin);
     let root = tempfile::tempdir().unwrap();
     let dest = root.path().to_str().unwrap();
 
@@ -462,23 +492,40 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
     // What the units do (User=, CapabilityBoundingSet= empty, LimitRTPRIO=80,
     // LimitMEMLOCK=infinity), done with prlimit and setpriv: both processes run
     // as `nobody` without any capability, with the deployed [realtime] setup.
+    //
+    // Raising the hard limits needs CAP_SYS_RESOURCE. systemd has it when it applies
+    // LimitRTPRIO=/LimitMEMLOCK=; a container may withhold it even from root (as the
+    // sandbox this was written in does), and then no process in it can go above the
+    // hard limits it was given. That is a limit of the machine, not a missing
+    // package, so it does not fail the test; it selects an explicit fallback, whose
+    // outcome is asserted: the processes run as nobody without capabilities under
+    // the machine's own limits, each refused step falls back as docs/realtime.md
+    // says, and the domain and the checkpoint still work for the unprivileged user.
+    // Which of the two ran is printed and decided by the machine, never by a failure.
     // SAFETY: geteuid has no preconditions.
-    let root = unsafe { libc::geteuid() } == 0;
-    let tools = ["/usr/bin/prlimit", "/usr/bin/setpriv"].iter().all(|p| Path::new(p).is_file());
-    if !root || !tools || !user_exists("nobody") {
-        eprintln!("SKIPPED: needs root, prlimit and setpriv (util-linux) and the user nobody");
-        return;
-    }
-    // Raising the hard limits needs CAP_SYS_RESOURCE, which systemd has and a
-    // sandbox may not. Then the run goes on with the machine's limits as a check
-    // of the rest (an unprivileged user's domain and checkpoint) and of the fallback.
+    assert_eq!(unsafe { libc::geteuid() }, 0, "needs root, to start the processes as the user nobody (CI runs as root)");
+    require_tool("/usr/bin/prlimit", "util-linux");
+    require_tool("/usr/bin/setpriv", "util-linux");
+    assert!(user_exists("nobody"), "needs the user nobody (Debian's base-passwd creates it)");
+    let cap_sys_resource = effective_capability(CAP_SYS_RESOURCE);
+    let [(rtprio_soft, rtprio_hard), (memlock_soft, memlock_hard)] = rtprio_and_memlock_limits();
+    let limits = cap_sys_resource || (rtprio_hard >= 80 && memlock_hard == libc::RLIM_INFINITY);
     let raise = Command::new("/usr/bin/prlimit").args(["--rtprio=80", "--memlock=unlimited", "true"]).output().unwrap();
-    let limits = raise.status.success();
-    if !limits {
+    let raise_err = String::from_utf8_lossy(&raise.stderr).trim().to_string();
+    assert_eq!(
+        raise.status.success(),
+        limits,
+        "prlimit --rtprio=80 --memlock=unlimited succeeds exactly when CAP_SYS_RESOURCE is held ({cap_sys_resource}) \
+         or the hard limits allow it (RLIMIT_RTPRIO {rtprio_hard}, RLIMIT_MEMLOCK {memlock_hard}): {raise_err}"
+    );
+    if limits {
+        eprintln!("limits raised by prlimit (CAP_SYS_RESOURCE {cap_sys_resource}): the LimitRTPRIO=/LimitMEMLOCK= claim is checked");
+    } else {
+        assert!(raise_err.contains("Operation not permitted"), "prlimit refused for another reason than EPERM: {raise_err}");
         eprintln!(
-            "PARTLY SKIPPED: this machine cannot raise RLIMIT_RTPRIO/RLIMIT_MEMLOCK (no CAP_SYS_RESOURCE here: {}); \
-             the LimitRTPRIO=/LimitMEMLOCK= claim is not checked, only the unprivileged run and its fallback",
-            String::from_utf8_lossy(&raise.stderr).trim()
+            "FALLBACK, asserted: no CAP_SYS_RESOURCE here and hard limits RLIMIT_RTPRIO {rtprio_hard}, RLIMIT_MEMLOCK \
+             {memlock_hard} bytes ({raise_err}); the run checks the refusals under the machine's limits (RLIMIT_RTPRIO \
+             {rtprio_soft}, RLIMIT_MEMLOCK {memlock_soft} bytes) instead of LimitRTPRIO=80/LimitMEMLOCK=infinity"
         );
     }
     let d = rtarm_system_tests::Domain::new("deploy_limits");
@@ -500,7 +547,7 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
     }
     dc.run.ticks = Some(500);
     pc.run.ticks = Some(500);
-    let (daemon_bin, plant_bin) = rtarm_launcher::ipc_run::locate_binaries().expect("binaries are built");
+    let (daemon_bin, plant_bin) = rtarm_scenario::ipc_run::locate_binaries().expect("binaries are built");
     let (u, g) = (format!("--reuid={uid}"), format!("--regid={gid}"));
     let limit_args = ["/usr/bin/prlimit", "--rtprio=80", "--memlock=unlimited"];
     let drop_args = ["/usr/bin/setpriv", &u, &g, "--clear-groups", "--inh-caps=-all", "--bounding-set=-all", "--no-new-privs"];
@@ -511,7 +558,9 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
     let ps = plant.wait(std::time::Duration::from_secs(30));
     let (dl, pl) = (daemon.log_text(), plant.log_text());
     assert!(ds.success() && ps.success(), "daemon {ds}:\n{dl}\nplant {ps}:\n{pl}");
-    for (who, log, cpu) in [("rtarm-daemon", &dl, dc.realtime.cpu), ("rtarm-plant-sim", &pl, pc.realtime.cpu)] {
+    for (who, log, cpu, priority) in
+        [("rtarm-daemon", &dl, dc.realtime.cpu, dc.realtime.priority), ("rtarm-plant-sim", &pl, pc.realtime.cpu, pc.realtime.priority)]
+    {
         let line = log.lines().find(|l| l.contains(&format!("{who}: real-time setup"))).unwrap_or_else(|| panic!("{log}"));
         eprintln!("as nobody without capabilities (limits raised: {limits}): {}", line.trim());
         let pinned = format!("cpu=Some({})", cpu.unwrap());
@@ -521,11 +570,21 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
             }
             assert!(!log.contains("refused"), "{who}: a real-time step was refused:\n{log}");
         } else {
-            // The machine's own limits (RLIMIT_RTPRIO 0 here): each step falls back, pinning stays.
-            for want in ["fifo=false", &pinned] {
-                assert!(line.contains(want), "{who}: {want} missing in {line:?}\n{log}");
+            // The fallback: the machine's own limits, inherited by nobody. SCHED_FIFO
+            // without CAP_SYS_NICE is granted exactly when RLIMIT_RTPRIO allows the
+            // priority (0 here: refused); pinning needs no privilege; mlockall, under
+            // RLIMIT_MEMLOCK, is granted or refused with exactly one warning.
+            let fifo = rtprio_soft >= libc::rlim_t::from(priority);
+            let fifo_want = if fifo { "fifo=true" } else { "fifo=false" };
+            for want in [fifo_want, &pinned] {
+                assert!(line.contains(want), "{who}: {want} missing in {line:?} (RLIMIT_RTPRIO {rtprio_soft})\n{log}");
             }
-            assert!(log.contains("SCHED_FIFO priority 80 refused"), "{who}:\n{log}");
+            let refused = format!("SCHED_FIFO priority {priority} refused");
+            assert_eq!(log.contains(&refused), !fifo, "{who}: {refused:?} expected {}:\n{log}", !fifo);
+            let locked = line.contains("memory_locked=true");
+            assert!(locked || line.contains("memory_locked=false"), "{who}: {line:?}");
+            let mlock_warnings = log.lines().filter(|l| l.contains("WARN") && l.contains("mlockall")).count();
+            assert_eq!(mlock_warnings, usize::from(!locked), "{who}: one warning exactly when mlockall was refused:\n{log}");
         }
     }
     assert!(state.path().join("estimate.ckpt").is_file(), "the unprivileged daemon saved its checkpoint:\n{dl}");

@@ -6,7 +6,7 @@
 
 use iceoryx2::prelude::BackpressureStrategy;
 use rtarm_ipc::{clock, open_node, Inbox, Outbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{
     command_mode, fault_code, state_status, telemetry_flags, Header, Instance, JointState, Telemetry, TorqueCommand,
     PROTOCOL_VERSION,

@@ -4,9 +4,9 @@
 //! telemetry message records the gains in effect and the revision.
 
 use rtarm_daemon::params::{gains_array, ParamClient};
-use rtarm_daemon::{Controller, Gains};
+use rtarm_control::{Controller, Gains};
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{gain, param_status, Instance, ParamResponse};
 use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain};
 use std::time::{Duration, Instant};
@@ -90,7 +90,7 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
     }
 
     // summary.json's record of the gains: the configured ones from tick 0, the new ones from `from`.
-    let g = rtarm_launcher::summary::gains_in_effect(&r.frames);
+    let g = rtarm_scenario::summary::gains_in_effect(&r.frames);
     assert_eq!(g.len(), 2, "{g:?}");
     assert_eq!((g[0].from_seq, g[0].revision, g[0].gains), (0, 0, Gains::PAPER));
     assert_eq!((g[1].from_seq, g[1].revision, g[1].gains), (from as u64, 1, want));
@@ -104,7 +104,7 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
         if k == from {
             c.set_gains(want);
         }
-        let st = rtarm_daemon::ArmState {
+        let st = rtarm_control::ArmState {
             theta: f.theta.into(),
             theta_dot: f.theta_dot.into(),
             x: f.x.into(),
@@ -117,7 +117,7 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
 }
 
 fn rtarm_param(d: &Domain, args: &[&str]) -> std::process::Output {
-    let (daemon_bin, _) = rtarm_launcher::ipc_run::locate_binaries().unwrap();
+    let (daemon_bin, _) = rtarm_scenario::ipc_run::locate_binaries().unwrap();
     let rtarm = daemon_bin.with_file_name("rtarm");
     std::process::Command::new(&rtarm)
         .arg("param")

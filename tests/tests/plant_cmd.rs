@@ -4,9 +4,9 @@
 //! the 45 s paper scenario in fast pacing is bit-identical to the in-process
 //! reference, as with the built-in plant (tests/tests/lockstep.rs).
 
-use rtarm_launcher::ipc_run::{locate_binaries, locate_binary};
-use rtarm_launcher::runner;
-use rtarm_launcher::telemetry_log::read_log;
+use rtarm_scenario::ipc_run::{locate_binaries, locate_binary};
+use rtarm_scenario::runner;
+use rtarm_scenario::telemetry_log::read_log;
 use rtarm_plant_sim::config::PlantSimConfig;
 use rtarm_system_tests::{assert_bit_identical, paper_scenario, Domain};
 use std::process::Command;

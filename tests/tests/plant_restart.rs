@@ -4,7 +4,7 @@
 
 use rtarm_daemon::runtime::PlantShutdownPolicy;
 use rtarm_ipc::{clock, open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, locate_binaries, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, locate_binaries, plant_config};
 use rtarm_protocol::{fault_code, telemetry_flags, Instance, Telemetry};
 use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::Duration;

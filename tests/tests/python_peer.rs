@@ -10,12 +10,12 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 use rtarm_ipc::{clock, open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
-use rtarm_launcher::log_trace::sample_from_wire;
-use rtarm_launcher::runner::{self, Trace};
-use rtarm_launcher::summary::Summary;
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::log_trace::sample_from_wire;
+use rtarm_scenario::runner::{self, Trace};
+use rtarm_scenario::summary::Summary;
 use rtarm_protocol::{state_status, telemetry_flags, Header, Instance, JointState, TorqueCommand};
-use rtarm_launcher::conformance::{self, check, ConformanceOptions, Report};
+use rtarm_conformance::{self as conformance, check, ConformanceOptions, Report};
 use rtarm_system_tests::python::{
     driver_command, driver_script, python, record_python_run, spawn_python_plant, spawn_python_plant_file,
 };
@@ -67,7 +67,7 @@ fn assert_clean_run(r: &Recorded, ticks: u64) {
 }
 
 /// Runs scenario `s` with `pacing`: the real daemon against the Python peer.
-fn run_against_python(d: &Domain, s: &rtarm_launcher::scenario::Scenario, pacing: Pacing) -> (Recorded, f64) {
+fn run_against_python(d: &Domain, s: &rtarm_scenario::scenario::Scenario, pacing: Pacing) -> (Recorded, f64) {
     let o = ipc_options(d, pacing);
     let dc = daemon_config(s, &o);
     let pc = plant_config(s, &o);

@@ -5,7 +5,7 @@
 
 use rtarm_ipc::rt::rt_flags;
 use rtarm_ipc::{OverrunPolicy, Pacing};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::telemetry_flags;
 use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain, Recorded};
 
@@ -53,14 +53,20 @@ fn granted_setup_is_recorded_in_every_telemetry_message() {
 
 #[test]
 fn without_cap_sys_nice_and_cap_ipc_lock_each_step_falls_back_with_one_warning() {
-    if !std::path::Path::new("/usr/bin/setpriv").exists() || !is_root() {
-        eprintln!("skipped: needs root and setpriv (util-linux) to drop the capabilities");
-        return;
+    // As root, setpriv removes the capabilities from the bounding set: the daemon
+    // (root) then may not use SCHED_FIFO, and mlockall is limited by
+    // RLIMIT_MEMLOCK. An unprivileged user has neither capability to begin with.
+    // In both cases prlimit sets RLIMIT_RTPRIO to 0 first (lowering a limit needs
+    // no privilege), so that no limit (limits.conf, a container's) grants SCHED_FIFO.
+    for tool in ["/usr/bin/prlimit", "/usr/bin/setpriv"] {
+        assert!(std::path::Path::new(tool).is_file(), "{tool} is missing: install the Debian package util-linux");
     }
-    // setpriv removes the capabilities from the bounding set: the daemon (root)
-    // then may not use SCHED_FIFO, and mlockall is limited by RLIMIT_MEMLOCK.
-    let wrapper = ["/usr/bin/setpriv", "--bounding-set=-sys_nice,-ipc_lock"];
-    let r = timer_run("rt_refused", OverrunPolicy::CatchUp, None, &wrapper);
+    let wrapper: &[&str] = if is_root() {
+        &["/usr/bin/prlimit", "--rtprio=0", "/usr/bin/setpriv", "--bounding-set=-sys_nice,-ipc_lock"]
+    } else {
+        &["/usr/bin/prlimit", "--rtprio=0"]
+    };
+    let r = timer_run("rt_refused", OverrunPolicy::CatchUp, None, wrapper);
     for f in &r.frames {
         assert_eq!(f.rt_flags & rt_flags::FIFO, 0, "SCHED_FIFO must have been refused");
         assert_eq!(f.rt_priority, 0);

@@ -1,13 +1,13 @@
 //! Torque saturation, rate limit and the joint-limit hard guard in the real
 //! daemon: flagged in telemetry when active, and the published torque obeys them.
 
-use rtarm_daemon::safety::{shaping_flags, JointGuardConfig};
+use rtarm_control::safety::{shaping_flags, JointGuardConfig};
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::fault_code;
 use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain};
 
-fn run(name: &str, edit: impl FnOnce(&mut rtarm_daemon::safety::SafetyConfig)) -> Vec<rtarm_protocol::Telemetry> {
+fn run(name: &str, edit: impl FnOnce(&mut rtarm_control::safety::SafetyConfig)) -> Vec<rtarm_protocol::Telemetry> {
     let d = Domain::new(name);
     let o = ipc_options(&d, Pacing::Fast);
     let s = paper_scenario(Some(1.999));

@@ -4,7 +4,7 @@
 //! processes of the same user only (docs/protocol.md, Security).
 
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::os::unix::fs::PermissionsExt;
 use std::time::Duration;

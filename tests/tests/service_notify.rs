@@ -13,7 +13,7 @@
 //!   in a tick.
 
 use rtarm_ipc::{open_node, Inbox, Pacing, PubSubSettings, RealtimeConfig, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{command_mode, Instance, TorqueCommand};
 use rtarm_system_tests::{ipc_options, paper_scenario, Domain, Proc};
 use std::os::unix::net::UnixDatagram;
@@ -121,7 +121,7 @@ fn spawn_env(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize,
 
 /// Configs of an unbounded timer-paced run in `d`, as plain processes (no
 /// SCHED_FIFO: the watchdog test spins inside a tick for seconds).
-fn configs(d: &Domain) -> (rtarm_daemon::runtime::DaemonConfig, rtarm_plant_sim::config::PlantSimConfig, rtarm_launcher::ipc_run::IpcRunOptions) {
+fn configs(d: &Domain) -> (rtarm_daemon::runtime::DaemonConfig, rtarm_plant_sim::config::PlantSimConfig, rtarm_scenario::ipc_run::IpcRunOptions) {
     let o = ipc_options(d, Pacing::Timer);
     let s = paper_scenario(None);
     let mut dc = daemon_config(&s, &o);

@@ -3,7 +3,7 @@
 //! nothing of the iceoryx2 domain is left.
 
 use rtarm_ipc::{open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
-use rtarm_launcher::ipc_run::{daemon_config, plant_config};
+use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{fault_code, telemetry_flags, Instance, Telemetry};
 use rtarm_system_tests::{ipc_options, paper_scenario, spawn, Domain};
 use std::time::Duration;

@@ -4,8 +4,8 @@
 //! misses deadlines; the misses are counted and reported.
 
 use rtarm_ipc::Pacing;
-use rtarm_launcher::ipc_run::run_ipc;
-use rtarm_launcher::runner;
+use rtarm_scenario::ipc_run::run_ipc;
+use rtarm_scenario::runner;
 use rtarm_protocol::telemetry_flags;
 use rtarm_system_tests::{assert_bit_identical, ipc_options as options, paper_scenario, Domain};
 
