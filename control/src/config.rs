@@ -1,7 +1,7 @@
 //! Controller configuration: raw serde structs, validated by `validate()` with
 //! an error that names the field, the value and the bound.
 
-use rtarm_model::{ArmGeometry, JointLimits, ModelError, Q};
+use rtarm_model::{ArmGeometry, JointLimits, ModelError, M, Q};
 use serde::{Deserialize, Serialize};
 
 /// Errors of controller configuration.
@@ -147,13 +147,13 @@ impl EstimatorConfig {
 pub struct TrajectoryConfig {
     /// v1, v2.
     #[serde(deserialize_with = "rtarm_model::exact::array")]
-    pub speed_m_s: [f64; 2],
+    pub speed_m_s: [f64; M],
     /// w1, w2.
     #[serde(deserialize_with = "rtarm_model::exact::array")]
-    pub omega_rad_s: [f64; 2],
+    pub omega_rad_s: [f64; M],
     /// x_d(t0); absent: the end-effector position at the first tick (x_d(t0) = x(t0)).
     #[serde(default, deserialize_with = "rtarm_model::exact::option_array")]
-    pub start_m: Option<[f64; 2]>,
+    pub start_m: Option<[f64; M]>,
 }
 
 impl TrajectoryConfig {

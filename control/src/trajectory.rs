@@ -1,15 +1,15 @@
 //! Desired task-space trajectory of Section 7 (controller-notes 8).
 
 use crate::config::TrajectoryConfig;
-use rtarm_model::VecM;
+use rtarm_model::{VecM, M};
 
 /// x_d(t) = x_d(t0) + [v1/w1 (cos(w1 t) - 1), v2/w2 sin(w2 t)],
 /// so xdot_d = [-v1 sin(w1 t), v2 cos(w2 t)] as printed in Section 7.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trajectory {
     start: VecM,
-    v: [f64; 2],
-    w: [f64; 2],
+    v: [f64; M],
+    w: [f64; M],
 }
 
 impl Trajectory {
