@@ -136,6 +136,8 @@ pub struct Controller {
     // Estimator states (link-data coordinates).
     gamma_inv: MatQ,
     psi_hat: VecQ,
+    /// W = M_hat^-1 Y_f L of the last tick: the regressor the estimator used (Eq. 46).
+    w_last: MatNQ,
 }
 
 impl Controller {
@@ -165,6 +167,7 @@ impl Controller {
             tau_prev: VecN::zeros(),
             gamma_inv,
             psi_hat,
+            w_last: MatNQ::zeros(),
             cfg,
         })
     }
@@ -189,6 +192,13 @@ impl Controller {
     /// Current estimate in link-data coordinates.
     pub fn psi_hat(&self) -> VecQ {
         self.psi_hat
+    }
+
+    /// W = M_hat^-1 Y_f L of the last tick: the regressor of the least-squares
+    /// update (Eqs. 46-47) in link-data coordinates, so z = W (psi - psi_hat) up
+    /// to the filters' discretisation (Eq. 34). For tests of the estimator.
+    pub fn last_regressor(&self) -> &MatNQ {
+        &self.w_last
     }
 
     /// Gamma^-1 in link-data coordinates (Eq. 47, information form).
@@ -323,6 +333,7 @@ impl Controller {
         }
 
         self.psi_hat = psi_next;
+        self.w_last = w;
         self.p_input_prev = p_input;
         self.tau_prev = tau;
         self.t_prev_s = t_s;

@@ -83,8 +83,11 @@ fn eqd5_null_space_error_is_discretisation_level_and_first_order() {
     assert_first_order(p_1k, p_4k, "Eq. D5 ||p||");
 }
 
+/// A property of the information-form update (Eq. 47 adds T W^T W >= 0 and symmetrises) for
+/// any W: this guards the update's form, not the estimator's regressor (see
+/// `estimator_regressor_w_predicts_z_from_the_true_parameters` for that).
 #[test]
-fn gamma_stays_symmetric_positive_definite_and_never_increases() {
+fn information_form_update_keeps_gamma_symmetric_positive_definite_and_non_increasing() {
     let mut s = common::scenario("paper-ks2");
     s.duration_s = 3.0;
     let mut prev: Option<MatQ> = None;
@@ -141,8 +144,10 @@ fn eq34_prediction_error_matches_parameter_error() {
     assert_first_order(d_1k, d_4k, "Eq. 34 deviation");
 }
 
+/// A property of the projection of Remark 4 (every estimate lies in the consistent set, where
+/// M_hat >= the inertia floor by construction): this guards the projection, not the law.
 #[test]
-fn m_hat_never_singular_and_bounded_below_by_the_inertia_floor() {
+fn projection_keeps_m_hat_above_the_inertia_floor() {
     // On the consistent set, M_hat >= I_min [[3,2,1],[2,2,1],[1,1,1]], whose smallest
     // eigenvalue is 0.3080 I_min (controller-notes 6).
     let s = common::scenario("paper-ks2");
@@ -173,22 +178,25 @@ fn least_squares_lyapunov_function_never_increases_in_link_data_metric() {
     assert!(set.contains_strictly(&psi_star));
     let l = ctrl.param_map().l;
     assert!((l * psi_star - plant.phi()).norm() < 1e-12);
-    let mut prev_v: Option<f64> = None;
+    let (mut prev_v, mut v0, mut v_end): (Option<f64>, f64, f64) = (None, f64::NAN, f64::NAN);
     let mut worst = 0.0f64;
-    let mut s_short = s.clone();
-    s_short.duration_s = 10.0;
-    runner::run_with(&s_short, |c, _| {
+    let tr = runner::run_with(&s, |c, _| {
         let d = c.psi_hat() - psi_star;
         let v = 0.5 * (c.gamma_inv() * d).dot(&d);
-        if let Some(p) = prev_v {
-            worst = worst.max((v - p) / p.max(1e-300));
+        match prev_v {
+            Some(p) => worst = worst.max((v - p) / p.max(1e-300)),
+            None => v0 = v,
         }
         prev_v = Some(v);
+        v_end = v;
     })
     .unwrap();
-    eprintln!("largest relative one-tick increase of V: {worst:.3e}");
-    // V can rise only by the filters' discretisation error (z is not exactly W phi_tilde).
-    assert!(worst <= 1e-3, "V increased by a relative {worst:.3e} in one tick");
+    assert!(tr.fault.is_none());
+    eprintln!("largest relative one-tick increase of V over 45 s: {worst:.3e}; V from {v0:.4e} to {v_end:.4e}");
+    // Measured: exactly 0 (V never rises in a tick). The bound is round-off: 1e-12 relative.
+    assert!(worst <= 1e-12, "V increased by a relative {worst:.3e} in one tick");
+    assert!(v_end <= v0 * (1.0 + 1e-12), "V rose over the run: {v0:e} -> {v_end:e}");
+    assert!(v_end < 0.5 * v0, "V must fall over the run: {v0:e} -> {v_end:e}");
 }
 
 /// The paper arm's link data, with the two free directions of null(L) used to make every
@@ -211,3 +219,146 @@ fn consistent_equivalent(s: &rtarm_scenario::scenario::Scenario, set: &rtarm_con
     x
 }
 
+
+// ---------------------------------------------------------------------------------------------
+// From starts away from the truth: every term of the law that multiplies z is exercised (from
+// the true phi, z is only filter round-off and a law without u_aux, or with a wrong J_dot z or
+// M_hat_dot z term, passes the checks above).
+// ---------------------------------------------------------------------------------------------
+
+const RATES_HZ: [f64; 4] = [1000.0, 2000.0, 4000.0, 8000.0];
+
+/// The paper scenario from phi_hat(t0) = 0 (as printed in Section 7) or from initial link data
+/// 2 psi (twice the plant's: M_hat != M from the first tick on).
+fn away_start(double_truth: bool) -> rtarm_scenario::scenario::Scenario {
+    let mut s = common::scenario("paper-ks2");
+    if double_truth {
+        let psi = s.plant.links.psi();
+        for (v, p) in s.controller.estimator.initial_link_data.iter_mut().zip(psi.iter()) {
+            *v = 2.0 * p;
+        }
+    }
+    s
+}
+
+/// Eq. (45) deviation as in `eq45_deviation`, from the given scenario.
+fn eq45_from(s0: &rtarm_scenario::scenario::Scenario, rate_hz: f64) -> f64 {
+    let mut s = s0.clone();
+    s.controller.rate_hz = rate_hz;
+    s.duration_s = 0.5;
+    let tr = runner::run(&s).unwrap();
+    assert!(tr.fault.is_none(), "{:?}", tr.fault);
+    let y0 = tr.samples[0].telemetry.y;
+    let sigma2 = s.controller.gains.sigma2;
+    tr.samples.iter().map(|smp| (smp.telemetry.y - y0 * (-sigma2 * smp.telemetry.t_s).exp()).norm()).fold(0.0, f64::max)
+}
+
+/// Eq. (D5): max ||p|| over the first 2 s (p(t0) = 0: grad beta = 0 at theta(t0)).
+fn d5_from(s0: &rtarm_scenario::scenario::Scenario, rate_hz: f64) -> f64 {
+    let mut s = s0.clone();
+    s.controller.rate_hz = rate_hz;
+    s.duration_s = 2.0;
+    let tr = runner::run(&s).unwrap();
+    assert!(tr.fault.is_none(), "{:?}", tr.fault);
+    assert!(tr.samples[0].telemetry.p.norm() < 1e-15);
+    tr.samples.iter().map(|smp| smp.telemetry.p.norm()).fold(0.0, f64::max)
+}
+
+/// Checks a discretisation error measured at `RATES_HZ` against its levels (each bound 1.5x the
+/// value measured on this code) and its shrink with the period: the observed order between
+/// 4 and 8 kHz at least 0.9 and between 2 and 8 kHz at least 0.85 (a term of the law that is
+/// wrong gives an error that does not vanish: order ~0).
+fn assert_levels_and_order(what: &str, got: [f64; 4], measured: [f64; 4]) {
+    eprintln!("{what}: {got:?} at {RATES_HZ:?} Hz");
+    for ((g, m), r) in got.iter().zip(measured).zip(RATES_HZ) {
+        assert!(*g <= 1.5 * m, "{what} at {r} Hz: {g:.4e} above 1.5 x the measured {m:.4e}");
+    }
+    let order = |a: f64, b: f64, ratio: f64| (a / b).ln() / ratio.ln();
+    let (o48, o28) = (order(got[2], got[3], 2.0), order(got[1], got[3], 4.0));
+    eprintln!("{what}: observed order {o48:.3} (4 -> 8 kHz), {o28:.3} (2 -> 8 kHz)");
+    assert!(o48 >= 0.9, "{what} does not shrink with the period: order {o48:.3} between 4 and 8 kHz ({got:?})");
+    assert!(o28 >= 0.85, "{what} does not shrink with the period: order {o28:.3} between 2 and 8 kHz ({got:?})");
+}
+
+#[test]
+fn eq45_from_phi_hat_zero_at_four_rates() {
+    let s = away_start(false);
+    let got = RATES_HZ.map(|r| eq45_from(&s, r));
+    // Measured 2026-12-17: 3.094e-3, 1.825e-3, 1.005e-3, 5.298e-4 (||y(t0)|| = 0.05).
+    assert_levels_and_order("Eq. 45 deviation from phi_hat(t0) = 0", got, [3.094e-3, 1.825e-3, 1.005e-3, 5.298e-4]);
+}
+
+#[test]
+fn eq45_from_twice_the_true_link_data_at_four_rates() {
+    // Eq. (45) holds for any invertible M_hat: here M_hat != M from the start.
+    let s = away_start(true);
+    let got = RATES_HZ.map(|r| eq45_from(&s, r));
+    // Measured 2026-12-17: 6.989e-1, 3.920e-1, 2.023e-1, 1.022e-1 (large: the start-up burst
+    // of a far start, issue "robust starts"; the order is what the theorem guarantees).
+    assert_levels_and_order("Eq. 45 deviation from 2 psi", got, [6.989e-1, 3.920e-1, 2.023e-1, 1.022e-1]);
+}
+
+#[test]
+fn eqd5_from_phi_hat_zero_at_four_rates() {
+    let s = away_start(false);
+    let got = RATES_HZ.map(|r| d5_from(&s, r));
+    // Measured 2026-12-17: 2.624e-1 (the 1 kHz torque burst, docs/controller.md), 1.292e-2,
+    // 6.488e-3, 3.274e-3.
+    assert_levels_and_order("Eq. D5 max ||p|| from phi_hat(t0) = 0", got, [2.624e-1, 1.292e-2, 6.488e-3, 3.274e-3]);
+}
+
+#[test]
+fn eqd5_from_twice_the_true_link_data_at_four_rates() {
+    let s = away_start(true);
+    let got = RATES_HZ.map(|r| d5_from(&s, r));
+    // Measured 2026-12-17: 1.478, 9.019e-1, 4.869e-1, 2.506e-1.
+    assert_levels_and_order("Eq. D5 max ||p|| from 2 psi", got, [1.478, 9.019e-1, 4.869e-1, 2.506e-1]);
+}
+
+/// Largest ||z - W (psi* - psi_hat)|| with W the regressor the estimator itself used at that
+/// tick (`Controller::last_regressor`, W = M_hat^-1 Y_f L) and psi* the plant's truth (a
+/// consistent equivalent): Eq. (34) in link-data coordinates. Returns (over the run, over
+/// t > 1 s), from phi_hat(t0) = 0, 5 s at `rate_hz`.
+fn w_deviation(rate_hz: f64) -> (f64, f64) {
+    let mut s = common::scenario("paper-ks2");
+    s.controller.rate_hz = rate_hz;
+    s.duration_s = 5.0;
+    let (_, ctrl) = runner::build(&s).unwrap();
+    let psi_star = consistent_equivalent(&s, ctrl.consistent_set());
+    // psi_hat used at a tick = the estimate after the tick before (at the first, the initial one).
+    let mut psi_used = ctrl.psi_hat();
+    let (mut worst, mut late) = (0.0f64, 0.0f64);
+    let tr = runner::run_with(&s, |c, smp| {
+        let d = (smp.telemetry.z - c.last_regressor() * (psi_star - psi_used)).norm();
+        worst = worst.max(d);
+        if smp.telemetry.t_s > 1.0 {
+            late = late.max(d);
+        }
+        psi_used = c.psi_hat();
+    })
+    .unwrap();
+    assert!(tr.fault.is_none());
+    (worst, late)
+}
+
+#[test]
+fn estimator_regressor_w_predicts_z_from_the_true_parameters() {
+    // A W without M_hat^-1, or with a wrong column, or a psi_hat that is not the one z was
+    // formed with, fails this: z = M_hat^-1 (tau_f - Y_f phi_hat) = W (psi* - psi_hat) exactly
+    // in continuous time (Eq. 34 with phi = L psi*), so the deviation is the filters'
+    // discretisation.
+    let got = RATES_HZ.map(w_deviation);
+    let all = got.map(|g| g.0);
+    let late = got.map(|g| g.1);
+    eprintln!("z - W psi_tilde: worst {all:?}, after 1 s {late:?} at {RATES_HZ:?} Hz (max ||z|| ~ 1.07)");
+    // Measured 2026-12-17 (over the run): 7.804e-2 (the 1 kHz burst), 1.066e-3, 2.370e-4,
+    // 5.562e-5; after 1 s: 3.488e-3, 9.873e-4, 2.356e-4, 5.562e-5. Bounds 1.5x.
+    let measured_all = [7.804e-2, 1.066e-3, 2.370e-4, 5.562e-5];
+    let measured_late = [3.488e-3, 9.873e-4, 2.356e-4, 5.562e-5];
+    for k in 0..4 {
+        assert!(all[k] <= 1.5 * measured_all[k], "at {} Hz: {:.4e} above 1.5 x {:.4e}", RATES_HZ[k], all[k], measured_all[k]);
+        assert!(late[k] <= 1.5 * measured_late[k], "after 1 s at {} Hz: {:.4e} above 1.5 x {:.4e}", RATES_HZ[k], late[k], measured_late[k]);
+    }
+    // Second order in the period here (ratio ~4.3 per halving); at least first order asserted.
+    assert_first_order(all[1], all[3], "z - W psi_tilde, 2 -> 8 kHz (a 4x shorter period)");
+}
