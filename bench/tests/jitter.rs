@@ -186,8 +186,7 @@ fn quick_smoke_run_writes_a_complete_report() {
     if let Err(e) = find_cyclictest(None) {
         panic!("this smoke run needs cyclictest: {e:#}");
     }
-    // SAFETY: geteuid has no preconditions.
-    assert_eq!(unsafe { libc::geteuid() }, 0, "this smoke run needs root: cyclictest runs SCHED_FIFO with mlockall (CI runs as root)");
+    assert_eq!(nix::unistd::geteuid().as_raw(), 0, "this smoke run needs root: cyclictest runs SCHED_FIFO with mlockall (CI runs as root)");
     let out = tempfile::Builder::new().prefix("rtarm-jitter-test-").tempdir().unwrap();
     let args = ["bench", "jitter", "--quick", "--rates", "1000", "--load", "idle", "--pairs", "1", "--seconds", "1"];
     let o = Command::new(rtarm_bin())

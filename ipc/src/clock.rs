@@ -1,12 +1,16 @@
 //! `CLOCK_MONOTONIC` time in nanoseconds and absolute-deadline waiting.
 
+use nix::time::{clock_gettime, ClockId};
+
 /// Current `CLOCK_MONOTONIC` time, ns.
 #[inline]
 pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    // The same clock_gettime(CLOCK_MONOTONIC) call (vDSO), on the stack; a
+    // failure (none on Linux) reads as 0.
+    match clock_gettime(ClockId::CLOCK_MONOTONIC) {
+        Ok(ts) => ts.tv_sec() as u64 * 1_000_000_000 + ts.tv_nsec() as u64,
+        Err(_) => 0,
+    }
 }
 
 /// Sleeps until the absolute `CLOCK_MONOTONIC` time `deadline_ns`
@@ -17,6 +21,7 @@ pub fn sleep_until_ns(deadline_ns: u64) {
         tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
     };
     loop {
+        // libc, not nix: nix's clock_nanosleep passes a remaining-time pointer; the loop's sleep stays this exact call.
         // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
         let rc = unsafe {
             libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())

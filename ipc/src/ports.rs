@@ -96,8 +96,7 @@ fn restrict_global_segment(config: &Config) {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
     let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
-    // SAFETY: geteuid has no preconditions.
-    let me = unsafe { libc::geteuid() };
+    let me = nix::unistd::geteuid().as_raw();
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if !(name.starts_with(&prefix) && name.ends_with(".global_mgmt")) {

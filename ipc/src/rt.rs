@@ -5,6 +5,10 @@
 //! as an [`RtReport`], logged once at start and recorded in every telemetry
 //! message (`rt_flags`, `rt_priority`).
 
+use nix::errno::Errno;
+use nix::sched::{sched_setaffinity, CpuSet};
+use nix::sys::mman::{mlockall, MlockAllFlags};
+use nix::unistd::Pid;
 use serde::{Deserialize, Serialize};
 
 /// Scheduling policy of the control thread.
@@ -105,10 +109,11 @@ pub struct RtReport {
     pub warnings: Vec<String>,
 }
 
-fn errno_text() -> String {
-    let e = std::io::Error::last_os_error();
+fn errno_text(e: std::io::Error) -> String {
     match e.raw_os_error() {
-        Some(libc::EPERM) => format!("{e} (grant CAP_SYS_NICE / CAP_IPC_LOCK, or raise LimitRTPRIO / LimitMEMLOCK)"),
+        Some(code) if code == Errno::EPERM as i32 => {
+            format!("{e} (grant CAP_SYS_NICE / CAP_IPC_LOCK, or raise LimitRTPRIO / LimitMEMLOCK)")
+        }
         _ => e.to_string(),
     }
 }
@@ -118,29 +123,30 @@ fn errno_text() -> String {
 pub fn apply(cfg: &RealtimeConfig) -> RtReport {
     let mut r = RtReport { flags: 0, priority: 0, cpu: None, warnings: Vec::new() };
     if cfg.lock_memory {
-        // SAFETY: mlockall has no memory-safety preconditions.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
-            r.flags |= rt_flags::MEMORY_LOCKED;
-        } else {
-            r.warnings.push(format!("mlockall(MCL_CURRENT | MCL_FUTURE) refused: {}; page faults can stall the loop", errno_text()));
+        match mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
+            Ok(()) => r.flags |= rt_flags::MEMORY_LOCKED,
+            Err(e) => r.warnings.push(format!(
+                "mlockall(MCL_CURRENT | MCL_FUTURE) refused: {}; page faults can stall the loop",
+                errno_text(e.into())
+            )),
         }
     }
     if let Some(cpu) = cfg.cpu {
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it.
-        let ok = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu as usize, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-        };
-        if ok {
-            r.flags |= rt_flags::PINNED;
-            r.cpu = Some(cpu);
-        } else {
-            r.warnings.push(format!("pinning to CPU {cpu} refused: {}; the scheduler may migrate the loop", errno_text()));
+        let mut set = CpuSet::new();
+        match set.set(cpu as usize).and_then(|()| sched_setaffinity(Pid::from_raw(0), &set)) {
+            Ok(()) => {
+                r.flags |= rt_flags::PINNED;
+                r.cpu = Some(cpu);
+            }
+            Err(e) => r.warnings.push(format!(
+                "pinning to CPU {cpu} refused: {}; the scheduler may migrate the loop",
+                errno_text(e.into())
+            )),
         }
     }
     if cfg.policy == SchedPolicy::Fifo {
         let param = libc::sched_param { sched_priority: cfg.priority as libc::c_int };
+        // libc, not nix: nix has no sched_setscheduler.
         // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
             r.flags |= rt_flags::FIFO;
@@ -149,7 +155,7 @@ pub fn apply(cfg: &RealtimeConfig) -> RtReport {
             r.warnings.push(format!(
                 "SCHED_FIFO priority {} refused: {}; running SCHED_OTHER",
                 cfg.priority,
-                errno_text()
+                errno_text(std::io::Error::last_os_error())
             ));
         }
     }
@@ -183,6 +189,7 @@ fn prefault_stack(bytes: usize) {
 /// real-time thread, which inherit its policy).
 pub fn demote_current_thread() {
     let param = libc::sched_param { sched_priority: 0 };
+    // libc, not nix: nix has no sched_setscheduler.
     // SAFETY: valid sched_param; pid 0 is the calling thread.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
 }
@@ -220,8 +227,7 @@ mod tests {
         std::thread::spawn(move || {
             let r = apply(&cfg);
             assert_eq!(r.flags, rt_flags::PINNED | rt_flags::STACK_PREFAULTED, "{r:?}");
-            // SAFETY: sched_getcpu has no preconditions.
-            assert_eq!(unsafe { libc::sched_getcpu() }, 0);
+            assert_eq!(nix::sched::sched_getcpu(), Ok(0));
         })
         .join()
         .unwrap();

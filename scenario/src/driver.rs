@@ -27,6 +27,9 @@
 //! with the driver's status once the driver has stopped. (bash execs a simple
 //! command; then the driver is the first process and gets the signal itself.)
 
+use nix::sched::{sched_setaffinity, CpuSet};
+use nix::sys::signal::{kill, killpg, Signal};
+use nix::unistd::Pid;
 use rtarm_plant_sim::config::PlantSimConfig;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -172,16 +175,17 @@ impl Driver {
         // conformance controller runs SCHED_FIFO on a pinned CPU): its own
         // real-time setup, if any, is its business.
         // SAFETY: between fork and exec only async-signal-safe calls
-        // (sched_setscheduler, sched_setaffinity) on the child itself.
+        // (sched_setscheduler, sched_setaffinity) on the child itself, no allocation.
         unsafe {
             cmd.pre_exec(|| {
                 let param = libc::sched_param { sched_priority: 0 };
+                // libc, not nix: nix has no sched_setscheduler.
                 libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
-                let mut all: libc::cpu_set_t = std::mem::zeroed();
-                for cpu in 0..libc::CPU_SETSIZE as usize {
-                    libc::CPU_SET(cpu, &mut all);
+                let mut all = CpuSet::new();
+                for cpu in 0..CpuSet::count() {
+                    let _ = all.set(cpu);
                 }
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &all);
+                let _ = sched_setaffinity(Pid::from_raw(0), &all);
                 Ok(())
             });
         }
@@ -217,11 +221,11 @@ impl Driver {
 
     /// Sends `sig` to the driver's process group. Only while its first process
     /// has not been reaped: until then the group id cannot belong to anyone else.
-    pub fn signal(&self, sig: libc::c_int) {
+    pub fn signal(&self, sig: Signal) {
         if self.status.is_none() {
-            // SAFETY: kill(2) on the process group we created (pgid = the child's
-            // pid, which stays reserved until we reap the child).
-            unsafe { libc::kill(-(self.child.id() as libc::pid_t), sig) };
+            // The process group we created (pgid = the child's pid, which stays
+            // reserved until we reap the child).
+            let _ = killpg(Pid::from_raw(self.child.id() as i32), sig);
         }
     }
 
@@ -240,14 +244,14 @@ impl Driver {
                 let others: Vec<u32> = group_members(pid).into_iter().filter(|&p| p != pid).collect();
                 if !others.is_empty() {
                     for p in others {
-                        // SAFETY: kill(2) on a member of the process group we created.
-                        unsafe { libc::kill(p as libc::pid_t, libc::SIGTERM) };
+                        // A member of the process group we created.
+                        let _ = kill(Pid::from_raw(p as i32), Signal::SIGTERM);
                     }
                     return;
                 }
             }
         }
-        self.signal(libc::SIGTERM);
+        self.signal(Signal::SIGTERM);
     }
 
     /// The exit status, if the driver's first process has exited (never blocks).
@@ -259,6 +263,8 @@ impl Driver {
         }
         let (command, pid) = (self.command.clone(), self.child.id());
         let err = move |source| DriverError::Wait { command, pid, source };
+        // libc, not nix: nix's waitid decodes the status and fails (EINVAL) for a
+        // child killed by a real-time signal; only si_pid matters here.
         // SAFETY: waitid with WNOWAIT on our own child writes only into `info`.
         let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
         let rc = unsafe {
@@ -272,8 +278,7 @@ impl Driver {
             return Ok(None);
         }
         // Exited but not reaped: the group id is still ours. Leftovers go.
-        // SAFETY: as in `signal`.
-        unsafe { libc::kill(-(self.child.id() as libc::pid_t), libc::SIGKILL) };
+        let _ = killpg(Pid::from_raw(self.child.id() as i32), Signal::SIGKILL);
         let st = self.child.wait().map_err(err)?;
         self.status = Some(st);
         Ok(Some(st))
@@ -304,7 +309,7 @@ impl Driver {
             return Ok(st);
         }
         tracing::warn!(pid = self.child.id(), command = %self.command, "driver ignored SIGTERM; killing its process group");
-        self.signal(libc::SIGKILL);
+        self.signal(Signal::SIGKILL);
         loop {
             if let Some(st) = self.wait_timeout(Duration::from_secs(1))? {
                 return Ok(st);
@@ -317,7 +322,7 @@ impl Drop for Driver {
     /// A driver is never left running: one still alive here is killed with its group.
     fn drop(&mut self) {
         if self.status.is_none() {
-            self.signal(libc::SIGKILL);
+            self.signal(Signal::SIGKILL);
             let _ = self.child.wait();
         }
     }
@@ -405,7 +410,7 @@ mod tests {
         let st = d.stop(Duration::from_secs(5)).unwrap();
         assert!(t.elapsed() < Duration::from_secs(3));
         use std::os::unix::process::ExitStatusExt;
-        assert_eq!(st.signal(), Some(libc::SIGTERM));
+        assert_eq!(st.signal(), Some(Signal::SIGTERM as i32));
         // A driver under a shell that does not exec it: the driver gets SIGTERM,
         // the shell is spared and reports the driver's own status.
         let mut d = Driver::start(
@@ -431,14 +436,14 @@ mod tests {
         let t = Instant::now();
         let st = d.stop(Duration::from_millis(300)).unwrap();
         assert!(t.elapsed() >= Duration::from_millis(300) && t.elapsed() < Duration::from_secs(3));
-        assert_eq!(st.signal(), Some(libc::SIGKILL));
+        assert_eq!(st.signal(), Some(Signal::SIGKILL as i32));
         let child: i32 =
             std::fs::read_to_string(dir.path().join("child.pid")).ok().and_then(|s| s.trim().parse().ok()).unwrap_or(0);
         assert!(child > 0, "the stubborn driver wrote its child's pid");
         if child > 0 {
             std::thread::sleep(Duration::from_millis(100));
-            // SAFETY: signal 0 only probes whether the pid exists.
-            let alive = unsafe { libc::kill(child, 0) } == 0
+            // Signal 0 only probes whether the pid exists.
+            let alive = kill(Pid::from_raw(child), None).is_ok()
                 && !std::fs::read_to_string(format!("/proc/{child}/stat")).unwrap_or_default().contains(") Z ");
             assert!(!alive, "the driver's child {child} was killed with the group");
         }

@@ -8,6 +8,8 @@ use crate::driver::{Driver, DriverProgram};
 use crate::scenario::Scenario;
 use crate::telemetry_log::{LogMeta, LogWriter};
 use anyhow::{bail, Context};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
 use rtarm_daemon::runtime::DaemonConfig;
 use rtarm_ipc::{
     shutdown, Inbox, IpcConfig, OverrunPolicy, Pacing, PubSubSettings, RealtimeConfig, RunLimits, TimingConfig, WakeStrategy,
@@ -175,9 +177,9 @@ fn spawn(bin: &Path, config: &Path, log: &Path) -> anyhow::Result<Child> {
         .with_context(|| format!("cannot start {}", bin.display()))
 }
 
-fn signal(child: &Child, sig: libc::c_int) {
-    // SAFETY: kill(2) with the pid of a child we own; a stale pid only yields ESRCH.
-    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+fn signal(child: &Child, sig: Signal) {
+    // The pid of a child we own; a stale pid only yields ESRCH.
+    let _ = kill(Pid::from_raw(child.id() as i32), sig);
 }
 
 /// Stops a child: SIGTERM, then SIGKILL after `grace`.
@@ -185,7 +187,7 @@ fn stop(child: &mut Child, grace: Duration) -> anyhow::Result<ExitStatus> {
     if let Some(st) = child.try_wait()? {
         return Ok(st);
     }
-    signal(child, libc::SIGTERM);
+    signal(child, Signal::SIGTERM);
     let end = Instant::now() + grace;
     while Instant::now() < end {
         if let Some(st) = child.try_wait()? {
@@ -276,7 +278,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
             last_message = Instant::now();
         }
         if shutdown::requested() && !forwarded_signal {
-            signal(&daemon, libc::SIGTERM);
+            signal(&daemon, Signal::SIGTERM);
             plant.terminate();
             forwarded_signal = true;
         }

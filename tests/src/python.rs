@@ -12,6 +12,8 @@
 //! peer fail, they are never skipped.
 
 use crate::{Domain, Proc, Recorded};
+use nix::errno::Errno;
+use nix::fcntl::{Flock, FlockArg};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -66,35 +68,25 @@ fn run(cmd: &mut Command) -> Result<String, String> {
 }
 
 /// Holds an exclusive `flock` on a file until dropped.
-struct FileLock(std::fs::File);
+struct FileLock {
+    _lock: Flock<std::fs::File>,
+}
 
 impl FileLock {
     fn acquire(path: &Path) -> Result<Self, String> {
-        use std::os::unix::io::AsRawFd;
-        let f = std::fs::OpenOptions::new()
+        let mut f = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
             .open(path)
             .map_err(|e| format!("cannot open the lock file {}: {e}", path.display()))?;
         loop {
-            // SAFETY: flock on a file descriptor we own; no memory is passed.
-            if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) } == 0 {
-                return Ok(FileLock(f));
-            }
-            let e = std::io::Error::last_os_error();
-            if e.kind() != std::io::ErrorKind::Interrupted {
-                return Err(format!("cannot lock {}: {e}", path.display()));
+            match Flock::lock(f, FlockArg::LockExclusive) {
+                Ok(lock) => return Ok(FileLock { _lock: lock }),
+                Err((back, Errno::EINTR)) => f = back,
+                Err((_, e)) => return Err(format!("cannot lock {}: {}", path.display(), std::io::Error::from(e))),
             }
         }
-    }
-}
-
-impl Drop for FileLock {
-    fn drop(&mut self) {
-        use std::os::unix::io::AsRawFd;
-        // SAFETY: as above; closing the file would release the lock as well.
-        unsafe { libc::flock(self.0.as_raw_fd(), libc::LOCK_UN) };
     }
 }
 

@@ -4,6 +4,7 @@
 //! deployed configs, their system-call filter admits every call the binaries
 //! make (traced with strace), and deploy/install.sh is idempotent.
 
+use nix::sys::resource::{getrlimit, rlim_t, Resource, RLIM_INFINITY};
 use rtarm_daemon::runtime::DaemonConfig;
 use rtarm_plant_sim::config::PlantSimConfig;
 use std::collections::BTreeSet;
@@ -203,13 +204,9 @@ fn effective_capability(cap: u32) -> bool {
 }
 
 /// (soft, hard) of this process's RLIMIT_RTPRIO and RLIMIT_MEMLOCK.
-fn rtprio_and_memlock_limits() -> [(libc::rlim_t, libc::rlim_t); 2] {
-    [libc::RLIMIT_RTPRIO, libc::RLIMIT_MEMLOCK].map(|res| {
-        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-        // SAFETY: r is a valid rlimit to write to.
-        assert_eq!(unsafe { libc::getrlimit(res, &mut r) }, 0, "getrlimit: {}", std::io::Error::last_os_error());
-        (r.rlim_cur, r.rlim_max)
-    })
+fn rtprio_and_memlock_limits() -> [(rlim_t, rlim_t); 2] {
+    [Resource::RLIMIT_RTPRIO, Resource::RLIMIT_MEMLOCK]
+        .map(|res| getrlimit(res).unwrap_or_else(|e| panic!("getrlimit: {}", std::io::Error::from(e))))
 }
 
 #[test]
@@ -502,14 +499,13 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
     // the machine's own limits, each refused step falls back as docs/realtime.md
     // says, and the domain and the checkpoint still work for the unprivileged user.
     // Which of the two ran is printed and decided by the machine, never by a failure.
-    // SAFETY: geteuid has no preconditions.
-    assert_eq!(unsafe { libc::geteuid() }, 0, "needs root, to start the processes as the user nobody (CI runs as root)");
+    assert_eq!(nix::unistd::geteuid().as_raw(), 0, "needs root, to start the processes as the user nobody (CI runs as root)");
     require_tool("/usr/bin/prlimit", "util-linux");
     require_tool("/usr/bin/setpriv", "util-linux");
     assert!(user_exists("nobody"), "needs the user nobody (Debian's base-passwd creates it)");
     let cap_sys_resource = effective_capability(CAP_SYS_RESOURCE);
     let [(rtprio_soft, rtprio_hard), (memlock_soft, memlock_hard)] = rtprio_and_memlock_limits();
-    let limits = cap_sys_resource || (rtprio_hard >= 80 && memlock_hard == libc::RLIM_INFINITY);
+    let limits = cap_sys_resource || (rtprio_hard >= 80 && memlock_hard == RLIM_INFINITY);
     let raise = Command::new("/usr/bin/prlimit").args(["--rtprio=80", "--memlock=unlimited", "true"]).output().unwrap();
     let raise_err = String::from_utf8_lossy(&raise.stderr).trim().to_string();
     assert_eq!(
@@ -574,7 +570,7 @@ fn the_units_limits_give_an_unprivileged_user_fifo_80_and_locked_memory() {
             // without CAP_SYS_NICE is granted exactly when RLIMIT_RTPRIO allows the
             // priority (0 here: refused); pinning needs no privilege; mlockall, under
             // RLIMIT_MEMLOCK, is granted or refused with exactly one warning.
-            let fifo = rtprio_soft >= libc::rlim_t::from(priority);
+            let fifo = rtprio_soft >= rlim_t::from(priority);
             let fifo_want = if fifo { "fifo=true" } else { "fifo=false" };
             for want in [fifo_want, &pinned] {
                 assert!(line.contains(want), "{who}: {want} missing in {line:?} (RLIMIT_RTPRIO {rtprio_soft})\n{log}");

@@ -2,6 +2,7 @@
 //! down cleanly (a driver restarted, the plant unit stopped), the controller
 //! holds the safe state instead of exiting, and re-syncs to the next plant.
 
+use nix::sys::signal::Signal;
 use rtarm_daemon::runtime::PlantShutdownPolicy;
 use rtarm_ipc::{clock, open_node, Inbox, Pacing, PubSubSettings, Received, WakeStrategy};
 use rtarm_scenario::ipc_run::{daemon_config, locate_binaries, plant_config};
@@ -78,7 +79,7 @@ fn with_hold_the_daemon_survives_a_plant_shutdown_and_resyncs_to_the_next_plant(
     assert_eq!((back.gains[rtarm_protocol::gain::K_S], back.param_revision), (1.5, 1), "the change made while holding is in effect");
 
     // SIGTERM: both stop cleanly (the daemon's last command stops plant 2).
-    daemon.signal(libc::SIGTERM);
+    daemon.signal(Signal::SIGTERM as i32);
     until(&tel, &mut frames, Duration::from_secs(10), |m| m.flags & telemetry_flags::FINAL != 0, "FINAL telemetry");
     drop(tel);
     assert!(daemon.wait(Duration::from_secs(10)).success(), "daemon: {}", daemon.log_text());

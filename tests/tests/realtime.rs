@@ -32,8 +32,7 @@ fn timer_run(name: &str, overrun: OverrunPolicy, late: Option<(u64, u64)>, wrapp
 }
 
 fn is_root() -> bool {
-    // SAFETY: geteuid has no preconditions.
-    unsafe { libc::geteuid() == 0 }
+    nix::unistd::geteuid().is_root()
 }
 
 #[test]
