@@ -15,7 +15,7 @@
 use crate::runner::Trace;
 use crate::scenario::Scenario;
 use anyhow::Context;
-use rtarm_model::{N, P};
+use rtarm_model::{VecN, N, P};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -27,6 +27,9 @@ pub const JOINT_LIMIT_TOL_RAD: f64 = 1e-6;
 pub const SETTLED_FROM_S: f64 = 1.0;
 /// Length of the final window of the tracking error, s.
 pub const LAST_WINDOW_S: f64 = 10.0;
+/// The torque rate is reported apart for the first ticks (the start-up: the first torque
+/// steps from the resting zero), s.
+pub const TORQUE_RATE_FROM_S: f64 = 0.01;
 
 /// Summary of one run; written as `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -72,6 +75,12 @@ pub struct Summary {
     pub phi_true: [f64; P],
     /// ||phi_hat_final - phi|| / ||phi||.
     pub phi_hat_rel_error_final: Option<f64>,
+    /// max |tau_i| over all ticks and joints, N m (the torque sent, after shaping).
+    pub max_torque_nm: Option<f64>,
+    /// max |tau_i(k) - tau_i(k-1)| / (t_k - t_(k-1)) over ticks with t_k > 10 ms, N m/s.
+    pub max_torque_rate_nm_per_s: Option<f64>,
+    /// The same over the ticks with t_k <= 10 ms (the start-up), N m/s.
+    pub max_torque_rate_first_10ms_nm_per_s: Option<f64>,
     /// Ticks where the projection of Remark 4 changed the least-squares step.
     pub projection_active_ticks: u64,
     /// Largest number of Newton steps the projection took in one tick.
@@ -184,6 +193,10 @@ impl Summary {
         let mut violation_per_joint = [0u64; N];
         let mut projection_active_ticks = 0u64;
         let mut max_projection_newton_steps = 0u32;
+        let mut torque = Stat::EMPTY;
+        let mut torque_rate = Stat::EMPTY;
+        let mut torque_rate_start = Stat::EMPTY;
+        let mut prev: Option<(f64, VecN)> = None;
 
         for s in samples {
             let tm = &s.telemetry;
@@ -210,6 +223,16 @@ impl Summary {
             violation_ticks += u64::from(any);
             projection_active_ticks += u64::from(tm.projection_active);
             max_projection_newton_steps = max_projection_newton_steps.max(tm.projection_newton_steps);
+            torque.push(s.tau.amax());
+            if let Some((t_prev, tau_prev)) = prev {
+                let rate = (s.tau - tau_prev).amax() / (tm.t_s - t_prev);
+                if tm.t_s > TORQUE_RATE_FROM_S + WINDOW_TOL_S {
+                    torque_rate.push(rate);
+                } else {
+                    torque_rate_start.push(rate);
+                }
+            }
+            prev = Some((tm.t_s, s.tau));
         }
 
         let last = samples.last();
@@ -236,6 +259,9 @@ impl Summary {
             phi_hat_final: phi_hat_final.map(|p| p.into()),
             phi_true: trace.phi_true.into(),
             phi_hat_rel_error_final: phi_hat_final.map(|p| (p - trace.phi_true).norm() / trace.phi_true.norm()),
+            max_torque_nm: torque.max(),
+            max_torque_rate_nm_per_s: torque_rate.max(),
+            max_torque_rate_first_10ms_nm_per_s: torque_rate_start.max(),
             projection_active_ticks,
             max_projection_newton_steps,
             ipc: None,
@@ -502,5 +528,30 @@ mod tests {
             "sub-task effect: min joint margin after 1 s ks2=0.0410 rad vs ks0=0.0260 rad, mean beta after 1 s 2.380 vs 1.800"
         );
         assert_eq!(sub_task_comparison(&[ks2]), None);
+    }
+
+    #[test]
+    fn torque_peak_and_rate_with_the_first_10_ms_apart() {
+        let s = scenario();
+        let taus: [(f64, [f64; 3]); 5] = [
+            (0.000, [0.0, 0.0, 0.0]),
+            (0.005, [0.0, 2.0, 0.0]),   // start-up: 400 N m/s
+            (0.010, [0.0, 2.0, 0.0]),   // still the first 10 ms: 0
+            (0.011, [0.0, 2.0, -0.25]), // 250 N m/s
+            (0.012, [-3.0, 2.0, -0.3]), // 3000 N m/s on joint 1; |tau| peak 3
+        ];
+        let samples = taus
+            .iter()
+            .map(|&(t, tau)| Sample { tau: VecN::from(tau), ..sample(t, [0.1, 0.2, 0.3], [0.0, 0.0], 1.0, None) })
+            .collect();
+        let trace = Trace { samples, phi_true: phi_true(), fault: None };
+        let sm = Summary::new(&s, &trace);
+        assert_eq!(sm.max_torque_nm, Some(3.0));
+        let rate = sm.max_torque_rate_nm_per_s.unwrap();
+        assert!((rate - 3000.0).abs() < 1e-6, "{rate}");
+        let start = sm.max_torque_rate_first_10ms_nm_per_s.unwrap();
+        assert!((start - 400.0).abs() < 1e-9, "{start}");
+        let empty = Summary::new(&s, &Trace { samples: vec![], phi_true: phi_true(), fault: None });
+        assert_eq!((empty.max_torque_nm, empty.max_torque_rate_nm_per_s, empty.max_torque_rate_first_10ms_nm_per_s), (None, None, None));
     }
 }
