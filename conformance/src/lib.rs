@@ -1,7 +1,7 @@
 //! `rtarm conformance --driver CMD`: checks a plant driver against the wire
 //! contract (`docs/protocol.md`) by playing the controller's side itself.
 //!
-//! The driver is started per the driver launch contract ([`crate::driver`]) in
+//! The driver is started per the driver launch contract ([`rtarm_scenario::driver`]) in
 //! a private iceoryx2 domain (a fresh root directory, a unique file prefix and
 //! instance), with a short watchdog (`--deadline-ms`, `--latch-after`) written
 //! into its config and environment. This module then opens the state and
