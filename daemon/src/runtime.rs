@@ -60,11 +60,10 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
     let instance = cfg.ipc.validate().map_err(|e| setup_error("use the ipc config", e))?;
     let _span = tracing::info_span!("daemon", instance = %instance).entered();
     let io = Io::open(cfg, &instance)?;
-    let tick = Tick::new(cfg.controller, &cfg.safety).map_err(|e| match e {
+    let mut tick = Tick::new(cfg.controller, &cfg.safety).map_err(|e| match e {
         rtarm_control::TickError::Controller(e) => DaemonError::Controller(e),
         rtarm_control::TickError::Safety(e) => setup_error("use the safety config", e),
     })?;
-    let mut tick = tick;
     let saver = start_checkpoints(cfg, &mut tick)?;
     // The reporter thread first: it must not inherit the loop's real-time policy.
     let reporter = Reporter::start().map_err(DaemonError::Stats)?;

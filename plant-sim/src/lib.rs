@@ -72,6 +72,17 @@ pub struct Plant {
 }
 
 impl Plant {
+    /// The plant of a `[plant]` section, at the `[initial]` state.
+    pub fn from_config(plant: &config::PlantConfig, initial: &config::InitialState) -> Result<Self, PlantError> {
+        Plant::new(
+            plant.geometry,
+            &plant.links,
+            plant.integrator,
+            VecN::from(initial.theta_rad),
+            VecN::from(initial.theta_dot_rad_s),
+        )
+    }
+
     pub fn new(
         geometry: ArmGeometry,
         links: &LinkDataSet,

@@ -245,13 +245,7 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
         t.spin_margin_us * 1000,
     )?;
     let io = Io { state_out, cmd_in, _node: node };
-    let plant = Plant::new(
-        cfg.plant.geometry,
-        &cfg.plant.links,
-        cfg.plant.integrator,
-        VecN::from(cfg.initial.theta_rad),
-        VecN::from(cfg.initial.theta_dot_rad_s),
-    )?;
+    let plant = Plant::from_config(&cfg.plant, &cfg.initial)?;
 
     rtarm_ipc::rt::apply(&cfg.realtime).log("rtarm-plant-sim");
     // Services open: the plant serves (READY=1 under systemd, before any controller comes).

@@ -42,21 +42,12 @@ pub struct Trace {
 
 /// Builds the plant and controller of a scenario.
 pub fn build(s: &Scenario) -> anyhow::Result<(Plant, Controller)> {
-    let plant = Plant::new(
-        s.plant.geometry,
-        &s.plant.links,
-        s.plant.integrator,
-        VecN::from(s.initial.theta_rad),
-        VecN::from(s.initial.theta_dot_rad_s),
-    )?;
-    let controller = Controller::new(s.controller)?;
-    Ok((plant, controller))
+    Ok((Plant::from_config(&s.plant, &s.initial)?, Controller::new(s.controller)?))
 }
 
 /// Builds the plant and the controller's tick (law and shaping) of a scenario.
 pub fn build_tick(s: &Scenario) -> anyhow::Result<(Plant, Tick)> {
-    let (plant, _) = build(s)?;
-    Ok((plant, Tick::new(s.controller, &s.safety)?))
+    Ok((Plant::from_config(&s.plant, &s.initial)?, Tick::new(s.controller, &s.safety)?))
 }
 
 /// Converts the plant's report into the controller's input (the one place where this happens).
