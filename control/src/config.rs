@@ -186,6 +186,9 @@ pub struct ControllerConfig {
     pub gains: Gains,
     pub estimator: EstimatorConfig,
     pub trajectory: TrajectoryConfig,
+    /// What a re-sync does (crate::resync); absent: resume through a checked transition.
+    #[serde(default)]
+    pub resync: crate::resync::ResyncConfig,
 }
 
 impl ControllerConfig {
@@ -196,6 +199,7 @@ impl ControllerConfig {
         self.gains.validate()?;
         self.estimator.validate()?;
         self.trajectory.validate()?;
+        self.resync.validate()?;
         Ok(())
     }
 

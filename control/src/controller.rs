@@ -14,6 +14,7 @@
 
 use crate::config::{ControllerConfig, Gamma0};
 use crate::projection::{ConsistentSet, ProjectionFault};
+use crate::resync::{Blend, OnResync, ResyncRefusal};
 use crate::trajectory::Trajectory;
 use nalgebra::Cholesky;
 use rtarm_model::{
@@ -47,6 +48,8 @@ pub enum ControlFault {
     Projection(ProjectionFault),
     #[error("computed torque is not finite")]
     NonFiniteTorque,
+    #[error("the law demanded more than safety.demand-factor x safety.torque-max-nm for safety.demand-ticks consecutive ticks")]
+    TorqueDemand,
 }
 
 impl ControlFault {
@@ -62,12 +65,13 @@ impl ControlFault {
             ControlFault::Projection(ProjectionFault::NotPositiveDefinite) => 7,
             ControlFault::Projection(ProjectionFault::NoConvergence) => 8,
             ControlFault::NonFiniteTorque => 9,
+            ControlFault::TorqueDemand => 10,
         }
     }
 
     /// Every kind, in code order (`ALL[i].code() == i + 1`); a non-finite state
     /// field stands without its name, which the code does not carry.
-    pub const ALL: [ControlFault; 9] = [
+    pub const ALL: [ControlFault; 10] = [
         ControlFault::NonFiniteState("(see the controller log)"),
         ControlFault::TimeNotAdvancing,
         ControlFault::KinematicSingularity,
@@ -77,6 +81,7 @@ impl ControlFault {
         ControlFault::Projection(ProjectionFault::NotPositiveDefinite),
         ControlFault::Projection(ProjectionFault::NoConvergence),
         ControlFault::NonFiniteTorque,
+        ControlFault::TorqueDemand,
     ];
 
     /// The fault of a [`ControlFault::code`].
@@ -122,7 +127,13 @@ pub struct Controller {
     map: ParamMap,
     set: ConsistentSet,
     period_s: f64,
+    /// The desired path, anchored once per run at its first tick (t0_s); a
+    /// re-sync keeps it (crate::resync).
     trajectory: Option<Trajectory>,
+    /// The transition back to the path after the last re-sync, while it lasts.
+    blend: Option<Blend>,
+    /// The filters start afresh at the next tick (the first, or after a re-sync).
+    filters_fresh: bool,
     // Filter states.
     t0_s: f64,
     t_prev_s: f64,
@@ -159,6 +170,8 @@ impl Controller {
             set,
             period_s: cfg.period_s(),
             trajectory: None,
+            blend: None,
+            filters_fresh: true,
             t0_s: 0.0,
             t_prev_s: 0.0,
             p_filter: MatNP::zeros(),
@@ -235,6 +248,7 @@ impl Controller {
         let p_input = (basis.regressor_drift(theta_dot) - m_td * alpha) * alpha;
 
         let traj = match self.trajectory {
+            Some(traj) => traj,
             None => {
                 if !t_s.is_finite() {
                     return Err(ControlFault::TimeNotAdvancing);
@@ -244,27 +258,32 @@ impl Controller {
                 let start = self.cfg.trajectory.start_m.map(VecM::from).unwrap_or(state.x);
                 let traj = Trajectory::new(&self.cfg.trajectory, start);
                 self.trajectory = Some(traj);
-                // P(t0) = -alpha M_j(theta(t0)) thetadot(t0), so Y_f(t0) = 0 (Eq. 31); tau_f(t0) = 0 (Eq. 32).
-                self.p_filter = -m_td * alpha;
-                self.tau_f = VecN::zeros();
-                traj
-            }
-            Some(traj) => {
-                let dt = t_s - self.t_prev_s;
-                if !(dt > 0.0 && dt.is_finite()) {
-                    return Err(ControlFault::TimeNotAdvancing);
-                }
-                let decay = (-alpha * dt).exp();
-                // Exact discretisation of Pdot = -alpha P + u(t), u linear between ticks:
-                // P+ = E P + (c0 - c1) u_prev + c1 u, c0 = (1 - E)/alpha, c1 = 1/alpha - (1 - E)/(alpha^2 dt).
-                let c0 = (1.0 - decay) / alpha;
-                let c1 = 1.0 / alpha - (1.0 - decay) / (alpha * alpha * dt);
-                self.p_filter = self.p_filter * decay + self.p_input_prev * (c0 - c1) + p_input * c1;
-                // Eq. (32) with tau held over the period: exact.
-                self.tau_f = self.tau_f * decay + self.tau_prev * (1.0 - decay);
                 traj
             }
         };
+        if self.filters_fresh {
+            if !t_s.is_finite() {
+                return Err(ControlFault::TimeNotAdvancing);
+            }
+            // P(t0) = -alpha M_j(theta(t0)) thetadot(t0), so Y_f(t0) = 0 (Eq. 31); tau_f(t0) = 0 (Eq. 32).
+            // After a re-sync the filters restart the same way at t_r (Eq. 31 with t0 = t_r).
+            self.p_filter = -m_td * alpha;
+            self.tau_f = VecN::zeros();
+            self.filters_fresh = false;
+        } else {
+            let dt = t_s - self.t_prev_s;
+            if !(dt > 0.0 && dt.is_finite()) {
+                return Err(ControlFault::TimeNotAdvancing);
+            }
+            let decay = (-alpha * dt).exp();
+            // Exact discretisation of Pdot = -alpha P + u(t), u linear between ticks:
+            // P+ = E P + (c0 - c1) u_prev + c1 u, c0 = (1 - E)/alpha, c1 = 1/alpha - (1 - E)/(alpha^2 dt).
+            let c0 = (1.0 - decay) / alpha;
+            let c1 = 1.0 / alpha - (1.0 - decay) / (alpha * alpha * dt);
+            self.p_filter = self.p_filter * decay + self.p_input_prev * (c0 - c1) + p_input * c1;
+            // Eq. (32) with tau held over the period: exact.
+            self.tau_f = self.tau_f * decay + self.tau_prev * (1.0 - decay);
+        }
         // Y_f = P + alpha M_j thetadot (controller-notes 2).
         let y_f: MatNP = self.p_filter + m_td * alpha;
 
@@ -311,7 +330,18 @@ impl Controller {
 
         // Task space, Eqs. (17), (27), (37), (41), (43).
         let tr = t_s - self.t0_s;
-        let (x_d, x_d_dot, x_d_ddot) = traj.at(tr);
+        let (mut x_d, mut x_d_dot, mut x_d_ddot) = traj.at(tr);
+        // After a re-sync: the transition from the re-sync state to the path (crate::resync).
+        if let Some(blend) = self.blend {
+            match blend.at(t_s) {
+                Some((b, bd, bdd)) => {
+                    x_d += b;
+                    x_d_dot += bd;
+                    x_d_ddot += bdd;
+                }
+                None => self.blend = None,
+            }
+        }
         let e = x_d - state.x;
         let e_dot = x_d_dot - state.x_dot;
         let r = e_dot + e * g.sigma1;
@@ -428,6 +458,101 @@ impl Controller {
     /// limiter. Not calling it means the computed torque was applied.
     pub fn set_applied_torque(&mut self, tau: VecN) {
         self.tau_prev = tau;
+    }
+}
+
+/// Where and when the run's desired path is anchored: x_d(t0) and t0 (run time, s).
+/// Survives a re-sync and, through the checkpoint, a restart of the controller.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PathOrigin {
+    pub t0_s: f64,
+    pub start_m: [f64; rtarm_model::M],
+}
+
+// Re-synchronisation and the hold (crate::resync).
+impl Controller {
+    /// The anchor of the desired path, once the first tick has run.
+    pub fn path_origin(&self) -> Option<PathOrigin> {
+        self.trajectory.map(|t| PathOrigin { t0_s: self.t0_s, start_m: t.start().into() })
+    }
+
+    /// Anchors the path at `origin` before the first tick (a controller restarted
+    /// from its checkpoint resumes the run's path instead of starting a new one).
+    /// The first tick must then be a [`Controller::resync`].
+    pub fn set_path_origin(&mut self, origin: PathOrigin) {
+        self.t0_s = origin.t0_s;
+        self.trajectory = Some(Trajectory::new(&self.cfg.trajectory, VecM::from(origin.start_m)));
+    }
+
+    /// Re-synchronises at run time `t_s` with `state` before that tick's
+    /// [`Controller::step`]: the filters restart (Eq. 31 at t_r), the estimate
+    /// and the path's anchor are kept, and the transition back to the path is
+    /// planned and the path ahead checked (crate::resync). On a refusal the
+    /// caller holds the arm; the law is left ready for a later re-sync.
+    /// Fixed-size work only: no allocation.
+    pub fn resync(&mut self, t_s: f64, state: &ArmState) -> Result<(), ResyncRefusal> {
+        self.filters_fresh = true;
+        self.blend = None;
+        let rc = self.cfg.resync;
+        if rc.on_resync == OnResync::Hold {
+            return Err(ResyncRefusal::Configured);
+        }
+        if check_finite(state).is_err() || !t_s.is_finite() {
+            return Err(ResyncRefusal::NonFiniteState);
+        }
+        let Some(traj) = self.trajectory else {
+            // Nothing to resume: the first tick anchors the path at this state.
+            return Ok(());
+        };
+        if self.cfg.geometry.kinematics(&state.theta, &state.theta_dot).is_none() {
+            return Err(ResyncRefusal::Singular);
+        }
+        let (xp, vp, _) = traj.at(t_s - self.t0_s);
+        let blend = Blend::plan(t_s, state.x, state.x_dot, (xp, vp), &rc)?;
+        crate::resync::check_path_ahead(&self.cfg.geometry, &self.cfg.limits, &rc, &traj, self.t0_s, t_s, &blend, &state.theta)?;
+        self.blend = Some(blend);
+        Ok(())
+    }
+
+    /// The transition in progress, if any.
+    pub fn blend(&self) -> Option<&Blend> {
+        self.blend.as_ref()
+    }
+
+    /// One tick of the hold at `theta_hold` (a joint-space PD with the
+    /// estimated model, Eq. 22's M_hat and N_hat at phi_hat):
+    /// tau = M_hat (k_p (theta_hold - theta) - k_v theta_dot) + N_hat, with the
+    /// law's own k_p = sigma1 sigma2 and k_v = sigma1 + sigma2 (Eq. 38) as joint
+    /// gains. The estimator and the filters do not run while holding; the
+    /// telemetry's x_d is x(theta_hold), its z, y and p are zero.
+    pub fn hold_step(&self, t_s: f64, theta_hold: &VecN, state: &ArmState) -> Result<StepOutput, ControlFault> {
+        check_finite(state)?;
+        let g = self.cfg.gains;
+        let phi_hat = self.map.phi(&self.psi_hat);
+        let basis = Basis::at(&state.theta);
+        let accel: VecN = (theta_hold - state.theta) * g.k_p() - state.theta_dot * g.k_v();
+        let tau = basis.inertia(&phi_hat) * accel + basis.nonlinear(&phi_hat, &state.theta_dot);
+        if !tau.iter().all(|v| v.is_finite()) {
+            return Err(ControlFault::NonFiniteTorque);
+        }
+        let x_d = self.cfg.geometry.forward(theta_hold);
+        let st = self.cfg.limits.subtask(&state.theta, g.k_y);
+        Ok(StepOutput {
+            tau,
+            telemetry: Telemetry {
+                t_s,
+                x_d,
+                e: x_d - state.x,
+                beta: st.beta,
+                y_a: st.y_a,
+                z: VecN::zeros(),
+                y: VecM::zeros(),
+                p: VecN::zeros(),
+                phi_hat,
+                projection_active: false,
+                projection_newton_steps: 0,
+            },
+        })
     }
 }
 

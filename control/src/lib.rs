@@ -14,6 +14,7 @@ pub mod config;
 pub mod controller;
 pub mod estimator;
 pub mod projection;
+pub mod resync;
 pub mod safety;
 pub mod tick;
 pub mod trajectory;
@@ -22,6 +23,7 @@ pub use config::{ConfigError, ControllerConfig, EstimatorConfig, Gains, Gamma0, 
 pub use controller::{ArmState, ControlFault, Controller, StepOutput, Telemetry};
 pub use estimator::{EstimatorState, RestoreError};
 pub use projection::{ConsistentSet, ProjectionFault};
+pub use resync::{OnResync, ResyncConfig, ResyncRefusal};
 pub use tick::{Tick, TickError, TickOutput};
 
 /// Errors building a controller.

@@ -135,7 +135,7 @@ impl JointGuardConfig {
 }
 
 /// `[safety]` of the daemon config. Every field is optional: absent means no limit.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct SafetyConfig {
     /// Per-joint saturation |tau_i| <= max_i, N m.
@@ -147,6 +147,33 @@ pub struct SafetyConfig {
     /// The hard joint-limit guard.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub joint_guard: Option<JointGuardConfig>,
+    /// A law demanding more than `demand-factor` x `torque-max-nm` on any joint
+    /// for `demand-ticks` consecutive ticks is a control fault (a controlled
+    /// stop), not silent saturation. Used only with `torque-max-nm`.
+    #[serde(default = "default_demand_factor")]
+    pub demand_factor: f64,
+    #[serde(default = "default_demand_ticks")]
+    pub demand_ticks: u32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            torque_max_nm: None,
+            torque_rate_max_nm_s: None,
+            joint_guard: None,
+            demand_factor: default_demand_factor(),
+            demand_ticks: default_demand_ticks(),
+        }
+    }
+}
+
+fn default_demand_factor() -> f64 {
+    10.0
+}
+
+fn default_demand_ticks() -> u32 {
+    10
 }
 
 impl SafetyConfig {
@@ -163,6 +190,25 @@ impl SafetyConfig {
         }
         if let Some(g) = &self.joint_guard {
             g.validate()?;
+        }
+        let f = self.demand_factor;
+        check("demand-factor", f, (1.0..=1e3).contains(&f), "must lie in [1, 1000]")?;
+        let n = self.demand_ticks;
+        check("demand-ticks", f64::from(n), (1..=100_000).contains(&n), "must lie in [1, 100000] ticks")?;
+        Ok(())
+    }
+
+    /// Whether saturation, the rate limit and the joint guard are all configured
+    /// (what every shipped and generated config must have).
+    pub fn is_complete(&self) -> Result<(), &'static str> {
+        if self.torque_max_nm.is_none() {
+            return Err("safety.torque-max-nm");
+        }
+        if self.torque_rate_max_nm_s.is_none() {
+            return Err("safety.torque-rate-max-nm-s");
+        }
+        if self.joint_guard.is_none() {
+            return Err("safety.joint-guard");
         }
         Ok(())
     }
@@ -201,6 +247,9 @@ pub struct CommandShaper {
     /// rate_i * T, N m per tick.
     rate_step_nm: Option<[f64; N]>,
     guard: Option<JointGuardConfig>,
+    /// demand-factor x torque-max-nm, N m.
+    demand_bound_nm: Option<[f64; N]>,
+    demand_ticks: u32,
     tau_prev: VecN,
     tripped: Option<GuardTrip>,
 }
@@ -217,6 +266,8 @@ impl CommandShaper {
             torque_max_nm: cfg.torque_max_nm,
             rate_step_nm: cfg.torque_rate_max_nm_s.map(|r| r.map(|r| r * period_s)),
             guard: cfg.joint_guard,
+            demand_bound_nm: cfg.torque_max_nm.map(|m| m.map(|m| m * cfg.demand_factor)),
+            demand_ticks: cfg.demand_ticks,
             tau_prev: VecN::zeros(),
             tripped: None,
         })
@@ -234,6 +285,17 @@ impl CommandShaper {
     /// the next `shape` rate-limits from zero. A latched trip stays latched.
     pub fn set_safe(&mut self) {
         self.tau_prev = VecN::zeros();
+    }
+
+    /// Whether `tau_raw` exceeds demand-factor x torque-max-nm on some joint (or
+    /// is not finite). Always false without a saturation.
+    pub fn demand_exceeded(&self, tau_raw: &VecN) -> bool {
+        self.demand_bound_nm.is_some_and(|b| tau_raw.iter().zip(b).any(|(t, b)| !(t.abs() <= b)))
+    }
+
+    /// `demand-ticks`.
+    pub fn demand_ticks(&self) -> u32 {
+        self.demand_ticks
     }
 
     /// The latched guard trip, if any.

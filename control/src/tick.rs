@@ -11,7 +11,7 @@
 
 use crate::config::ControllerConfig;
 use crate::controller::{ArmState, ControlFault, Controller, Telemetry};
-use crate::estimator::RestoreError;
+use crate::resync::ResyncRefusal;
 use crate::safety::{CommandShaper, GuardTrip, SafetyConfig, SafetyConfigError};
 use rtarm_model::VecN;
 
@@ -46,6 +46,8 @@ pub struct Tick {
     shaper: CommandShaper,
     /// The first step after construction or [`Tick::resync`] ramps from the safe torque.
     fresh: bool,
+    /// Consecutive ticks whose raw torque exceeded the demand bound.
+    over_demand: u32,
 }
 
 impl Tick {
@@ -53,16 +55,31 @@ impl Tick {
     pub fn new(cfg: ControllerConfig, safety: &SafetyConfig) -> Result<Self, TickError> {
         let controller = Controller::new(cfg)?;
         let shaper = CommandShaper::new(safety, cfg.period_s())?;
-        Ok(Tick { controller, shaper, fresh: true })
+        Ok(Tick { controller, shaper, fresh: true, over_demand: 0 })
     }
 
     /// One tick at time `t_s` with the measured `state`: the law's torque,
     /// shaped (joint guard, saturation, rate limit). When shaping changed the
     /// torque the law is told what was applied (its filtered torque of Eq. (32)
     /// must be that of the applied torque). On a control fault nothing is
-    /// published and the caller commands the safe state.
+    /// published and the caller commands the safe state: that includes a law
+    /// that demands more than `demand-factor` times the saturation for
+    /// `demand-ticks` ticks in a row ([`ControlFault::TorqueDemand`]), which
+    /// saturation would otherwise hide.
     pub fn step(&mut self, t_s: f64, state: &ArmState) -> Result<TickOutput, ControlFault> {
         let out = self.controller.step(t_s, state)?;
+        if self.shaper.demand_exceeded(&out.tau) {
+            self.over_demand += 1;
+            if self.over_demand >= self.shaper.demand_ticks() {
+                return Err(ControlFault::TorqueDemand);
+            }
+        } else {
+            self.over_demand = 0;
+        }
+        self.shape(state, out)
+    }
+
+    fn shape(&mut self, state: &ArmState, out: crate::controller::StepOutput) -> Result<TickOutput, ControlFault> {
         if self.fresh {
             // A (re)started loop ramps up from the safe torque.
             self.shaper.reset(VecN::zeros());
@@ -81,18 +98,22 @@ impl Tick {
         })
     }
 
-    /// Re-synchronises after a hold, a plant restart or a gap: a fresh control
-    /// law built from `cfg` (filters and trajectory anchored at the next state)
-    /// with the learned estimate carried over, and the shaper ramping from the
-    /// safe torque again. Returns why the estimate could not be carried over (the
-    /// configured initial estimate is used then), or an error when the law
-    /// cannot be built at all (the old one is kept).
-    pub fn resync(&mut self, cfg: ControllerConfig) -> Result<Option<RestoreError>, crate::Error> {
-        let mut fresh = Controller::new(cfg)?;
-        let carried = fresh.restore_estimator(&self.controller.estimator_state()).err();
-        self.controller = fresh;
+    /// Re-synchronises at run time `t_s` with `state`, before that tick's
+    /// [`Tick::step`], after a hold, a plant restart or a gap: the law keeps its
+    /// estimate and its path and plans the transition back to it
+    /// ([`Controller::resync`]); the shaper ramps from the safe torque again. On
+    /// a refusal the caller holds the arm ([`Tick::hold`]). No allocation.
+    pub fn resync(&mut self, t_s: f64, state: &ArmState) -> Result<(), ResyncRefusal> {
         self.fresh = true;
-        Ok(carried)
+        self.over_demand = 0;
+        self.controller.resync(t_s, state)
+    }
+
+    /// One tick of the hold at `theta_hold` ([`Controller::hold_step`]), shaped
+    /// like a control tick (saturation, rate limit, joint guard).
+    pub fn hold(&mut self, t_s: f64, theta_hold: &VecN, state: &ArmState) -> Result<TickOutput, ControlFault> {
+        let out = self.controller.hold_step(t_s, theta_hold, state)?;
+        self.shape(state, out)
     }
 
     /// Records that the safe command was sent instead of a shaped one.

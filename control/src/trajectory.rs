@@ -28,4 +28,14 @@ impl Trajectory {
         let xdd = VecM::new(-v1 * w1 * c1, -v2 * w2 * s2);
         (x, xd, xdd)
     }
+
+    /// x_d(t0), the anchor of the path.
+    pub fn start(&self) -> VecM {
+        self.start
+    }
+
+    /// 2 pi / min(w): one period of the path's slowest component, s.
+    pub fn slowest_period_s(&self) -> f64 {
+        std::f64::consts::TAU / self.w.iter().copied().fold(f64::INFINITY, f64::min)
+    }
 }

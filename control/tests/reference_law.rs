@@ -118,17 +118,16 @@ struct ScenarioFile {
     initial: InitialState,
     plant: PlantConfig,
     controller: ControllerConfig,
-    /// Command shaping would put a limiter between the law and the plant; the
-    /// comparison assumes the law's torque is applied, so it must be absent.
+    /// Command shaping between the law and the plant. The comparison assumes the
+    /// law's torque is applied: the shipped limits must never engage (checked per tick).
     #[serde(default)]
-    safety: Option<toml::Value>,
+    safety: rtarm_control::safety::SafetyConfig,
 }
 
 fn load(file: &str) -> ScenarioFile {
     let path: PathBuf = [env!("CARGO_MANIFEST_DIR"), "..", "deploy", "scenarios", file].iter().collect();
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
     let s: ScenarioFile = toml::from_str(&text).unwrap_or_else(|e| panic!("{} is malformed: {e}", path.display()));
-    assert!(s.safety.is_none(), "{}: a [safety] section is not supported by this comparison", s.name);
     s
 }
 
@@ -660,6 +659,7 @@ fn compare_on(file: &str, max_projection_ticks: usize) {
     let mut gamma = Agreement::new("Gamma^-1", true);
     let mut z = Agreement::new("z (diagnostic)", false);
     let (mut projection_ticks, mut worst_ratio) = (0usize, 0.0f64);
+    let mut shaper = rtarm_control::safety::CommandShaper::new(&sc.safety, period_s).unwrap();
     for k in 0..ticks {
         let t_s = k as f64 * period_s;
         let ps = plant.state();
@@ -684,6 +684,10 @@ fn compare_on(file: &str, max_projection_ticks: usize) {
             let ratio = check_borrowed_step(&sc.name, k, &cfg, &reference.gamma_inv, b, &(&r.psi_ls - &psi_ref_prev));
             worst_ratio = worst_ratio.max(ratio);
         }
+        // The scenario's [safety] limits stay out of the way on the paper runs
+        // (deploy/scenarios: set above what the nominal run needs).
+        let shaped = shaper.shape(&out.tau, &s.theta, &s.theta_dot);
+        assert_eq!(shaped.flags, 0, "{}: tick {k}: the [safety] limits engaged (flags {:#x}) on tau {:?}", sc.name, shaped.flags, out.tau.as_slice());
         tau.record(&sc.name, k, t_s, out.tau.as_slice(), r.tau.as_slice());
         phi.record(&sc.name, k, t_s, ctrl.phi_hat().as_slice(), reference.phi_hat().as_slice());
         gamma.record(&sc.name, k, t_s, ctrl.gamma_inv().as_slice(), reference.gamma_inv.as_slice());

@@ -117,6 +117,7 @@ fn saturation_comes_before_the_rate_limit() {
         torque_max_nm: Some([2.0, 2.0, 2.0]),
         torque_rate_max_nm_s: Some([512.0, 512.0, 512.0]),
         joint_guard: None,
+        ..SafetyConfig::default()
     };
     let mut s = shaper(cfg);
     let raw = v(1e6, -1e6, 1.0);
@@ -217,6 +218,7 @@ fn a_tripped_guard_ramps_the_torque_to_zero_under_the_rate_limit() {
         torque_max_nm: Some([10.0; 3]),
         torque_rate_max_nm_s: Some([512.0, 512.0, 512.0]),
         joint_guard: guard([-1.0; 3], [1.0; 3], 0.0).joint_guard,
+        ..SafetyConfig::default()
     };
     let mut s = shaper(cfg);
     s.reset(v(1.5, -1.0, 0.25));
@@ -272,7 +274,7 @@ fn an_all_none_config_is_the_bit_identical_identity() {
 fn non_finite_torque_gives_the_safe_torque_and_the_flag() {
     let configs = [
         SafetyConfig::default(),
-        SafetyConfig { torque_max_nm: Some([5.0; 3]), torque_rate_max_nm_s: Some([512.0; 3]), joint_guard: None },
+        SafetyConfig { torque_max_nm: Some([5.0; 3]), torque_rate_max_nm_s: Some([512.0; 3]), ..SafetyConfig::default() },
     ];
     let raws = [
         v(f64::NAN, 1.0, 1.0),
@@ -305,6 +307,7 @@ fn full() -> SafetyConfig {
         torque_max_nm: Some([20.0, 10.0, 5.0]),
         torque_rate_max_nm_s: Some([2000.0, 1000.0, 500.0]),
         joint_guard: Some(JointGuardConfig { min_rad: [-3.0, -2.5, -2.0], max_rad: [3.0, 2.5, 2.0], velocity_margin_s: 0.05 }),
+        ..SafetyConfig::default()
     }
 }
 

@@ -10,14 +10,14 @@
 //! (a `Copy` value, no allocation) into a [`Checkpoint`] and hands it to a
 //! non-real-time thread, which calls [`save_atomic`].
 //!
-//! # File format, version 1
+//! # File format, version 2
 //!
 //! All integers little-endian. `len` is the file length in bytes.
 //!
 //! ```text
 //! offset     size  field
 //! 0          8     magic, the ASCII bytes "RTARMCKP"
-//! 8          4     format version, u32 = 1
+//! 8          4     format version, u32 = 2
 //! 12         n     postcard encoding of `Checkpoint`, in field order:
 //!                    fingerprint     u64, postcard varint (LEB128, 1-10 bytes)
 //!                    created_unix_s  u64, varint
@@ -25,11 +25,22 @@
 //!                    state.psi_hat   10 x f64, 8 bytes each (IEEE 754 bits, LE),
 //!                                    psi = [J1, m2, h2, J2, m3, h3, J3, f1, f2, f3]
 //!                    state.gamma_inv 10 x 10 f64, row-major (row 0 first), 8 bytes each
-//!                  (fixed-size arrays carry no length prefix; n = 883..=910)
+//!                    run             option tag, 1 byte: 0 none, 1 some, then
+//!                      session       u32, varint (1-5 bytes): the plant session of the run
+//!                      origin.t0_s   f64: run time of the path's anchor, s
+//!                      origin.start  2 x f64: x_d(t0), m
+//!                  (fixed-size arrays carry no length prefix; n = 884..=940)
 //! len - 4    4     CRC-32 (IEEE 802.3, as crc32fast) of bytes 0 .. len - 4, u32
 //! ```
 //!
-//! so a version-1 file is 899 to 926 bytes long.
+//! so a version-2 file is 900 to 956 bytes long. Version 1 (without `run`) is
+//! refused as unsupported: the estimate in it is not lost, the daemon starts from
+//! its configured initial estimate and the next save writes version 2.
+//!
+//! `run` lets a restarted controller resume the run's path: when the plant's
+//! session is still the checkpoint's (the plant kept running while the controller
+//! restarted), the path keeps its anchor and the first tick is a re-sync
+//! (`rtarm_control::resync`); otherwise a new path starts at the first state.
 //!
 //! # Fingerprint
 //!
@@ -49,6 +60,7 @@
 //! itself (a code change) must bump the format version.
 
 pub use rtarm_control::estimator::{EstimatorState, RestoreError, SYMMETRY_REL_TOL};
+use rtarm_control::controller::PathOrigin;
 use rtarm_control::{Controller, ControllerConfig};
 use rtarm_model::{N, Q};
 use serde::{Deserialize, Serialize};
@@ -58,16 +70,24 @@ use std::path::{Path, PathBuf};
 /// The magic bytes at offset 0.
 pub const MAGIC: [u8; 8] = *b"RTARMCKP";
 /// The format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Magic and version.
 const HEADER_LEN: usize = 12;
 const CRC_LEN: usize = 4;
 /// f64 bytes of the state: Q + Q^2 values.
 const STATE_LEN: usize = 8 * (Q + Q * Q);
-/// Shortest version-1 file: three one-byte varints.
-pub const MIN_FILE_LEN: usize = HEADER_LEN + 3 + STATE_LEN + CRC_LEN;
-/// Longest version-1 file: three ten-byte varints.
-pub const MAX_FILE_LEN: usize = HEADER_LEN + 3 * 10 + STATE_LEN + CRC_LEN;
+/// Bytes of `run` when present: tag, session varint (at most 5), 3 f64.
+const RUN_MAX_LEN: usize = 1 + 5 + 8 * 3;
+/// Shortest version-2 file: three one-byte varints, no `run` (its tag only).
+pub const MIN_FILE_LEN: usize = HEADER_LEN + 3 + STATE_LEN + 1 + CRC_LEN;
+/// Longest version-2 file: three ten-byte varints and the longest `run`.
+pub const MAX_FILE_LEN: usize = HEADER_LEN + 3 * 10 + STATE_LEN + RUN_MAX_LEN + CRC_LEN;
+/// The run a checkpoint was taken in: the plant session and the path's anchor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RunPoint {
+    pub session: u32,
+    pub origin: PathOrigin,
+}
 /// The content of a checkpoint file (after the magic and the version).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Checkpoint {
@@ -78,17 +98,21 @@ pub struct Checkpoint {
     /// Controller ticks run when the state was captured (the caller's count).
     pub ticks: u64,
     pub state: EstimatorState,
+    /// The run (plant session and path anchor), once the path is anchored.
+    pub run: Option<RunPoint>,
 }
 
 impl Checkpoint {
-    /// Captures `controller`'s estimator with its fingerprint. Allocation-free; time is
-    /// passed in.
-    pub fn capture(controller: &Controller, ticks: u64, created_unix_s: u64) -> Self {
+    /// Captures `controller`'s estimator with its fingerprint, and the run's
+    /// path anchor with the plant `session` it belongs to. Allocation-free; time
+    /// is passed in.
+    pub fn capture(controller: &Controller, ticks: u64, created_unix_s: u64, session: u32) -> Self {
         Checkpoint {
             fingerprint: fingerprint(controller.config()),
             created_unix_s,
             ticks,
             state: controller.estimator_state(),
+            run: controller.path_origin().map(|origin| RunPoint { session, origin }),
         }
     }
 }
@@ -136,7 +160,7 @@ pub enum CheckpointError {
     BadMagic { path: PathBuf, found: String },
     #[error("checkpoint {}: format version {found} is not supported (this build reads version {supported})", .path.display())]
     UnsupportedVersion { path: PathBuf, found: u32, supported: u32 },
-    #[error("checkpoint {}: {len} bytes, a version-1 checkpoint has {min} to {max} bytes (truncated or not a checkpoint)", .path.display())]
+    #[error("checkpoint {}: {len} bytes, a version-2 checkpoint has {min} to {max} bytes (truncated or not a checkpoint)", .path.display())]
     Size { path: PathBuf, len: u64, min: usize, max: usize },
     #[error("checkpoint {}: CRC-32 mismatch: stored {stored:#010x}, computed {computed:#010x} (corrupt or truncated)", .path.display())]
     Crc { path: PathBuf, stored: u32, computed: u32 },
@@ -285,8 +309,8 @@ pub fn load(path: &Path, expected_fingerprint: u64) -> Result<Checkpoint, Checkp
 /// What [`restore_or_initial`] did.
 #[derive(Debug)]
 pub enum RestoreOutcome {
-    /// The estimator continues from the checkpoint.
-    Restored { ticks: u64, created_unix_s: u64 },
+    /// The estimator continues from the checkpoint; `run` is the run it was taken in.
+    Restored { ticks: u64, created_unix_s: u64, run: Option<RunPoint> },
     /// No file at the path: a first start; the configured initial values are used.
     NoCheckpoint,
     /// The checkpoint was refused; the configured initial values are used. Log it.
@@ -304,7 +328,7 @@ pub fn restore_or_initial(controller: &mut Controller, path: &Path) -> RestoreOu
         Err(e) => return RestoreOutcome::Refused(e),
     };
     match controller.restore_estimator(&cp.state) {
-        Ok(()) => RestoreOutcome::Restored { ticks: cp.ticks, created_unix_s: cp.created_unix_s },
+        Ok(()) => RestoreOutcome::Restored { ticks: cp.ticks, created_unix_s: cp.created_unix_s, run: cp.run },
         Err(source) => RestoreOutcome::Refused(CheckpointError::Restore { path: path.to_path_buf(), source }),
     }
 }

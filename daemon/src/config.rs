@@ -64,7 +64,9 @@ pub struct TestHooks {
 }
 
 impl TestHooks {
-    fn is_off(&self) -> bool {
+    /// No hook set (the daemon runs a `[test-hooks]` config only with
+    /// `--allow-test-hooks`).
+    pub fn is_off(&self) -> bool {
         self.late_tick.is_none()
     }
 }

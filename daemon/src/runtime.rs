@@ -15,7 +15,10 @@ pub use crate::supervisor::{state_is_plausible, DaemonEnd};
 use crate::supervisor::{Supervisor, Verdict};
 use crate::telemetry::{arm_state, Counters, TelemetryBuilder, TickTiming};
 use iceoryx2::prelude::BackpressureStrategy;
-use rtarm_control::{ControlFault, ControllerConfig, Tick, TickOutput};
+use crate::checkpoint::RunPoint;
+use rtarm_control::safety::GuardTrip;
+use rtarm_control::{ControlFault, ControllerConfig, ResyncRefusal, Tick, TickOutput};
+use rtarm_model::VecN;
 use rtarm_ipc::{clock, shutdown, Inbox, Node, OverrunPolicy, Outbox, Pacing, PubSubSettings, Received};
 use rtarm_protocol::{
     command_flags, command_mode, fault_code, telemetry_flags, Header, Instance, JointState, Telemetry, TorqueCommand,
@@ -23,7 +26,7 @@ use rtarm_protocol::{
 use std::time::Duration;
 
 /// Summary of a daemon run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DaemonReport {
     pub end: DaemonEnd,
     pub ticks: u64,
@@ -33,6 +36,39 @@ pub struct DaemonReport {
     /// Telemetry messages that reached no subscriber although one was connected
     /// at start (discard back-pressure).
     pub telemetry_undelivered: u64,
+    /// The run ended holding the arm: why the re-sync was refused.
+    pub held: Option<ResyncRefusal>,
+    /// The joint guard tripped during the run.
+    pub guard: Option<GuardTrip>,
+    /// The plant's period when it differed from ours (a RATE_MISMATCH stop), s.
+    pub plant_period_s: Option<f64>,
+}
+
+impl DaemonReport {
+    /// Why the run counts as failed (exit 2), if it does: a fault stop, a hold
+    /// or a guard trip.
+    pub fn failure(&self) -> Option<String> {
+        if let DaemonEnd::Fault { fault, detail, state_seq } = self.end {
+            let name = rtarm_protocol::Fault::from_code(fault).map_or("unknown fault", |f| f.name());
+            let mut m = format!("fault {fault} ({name}) at state {state_seq}: safe command sent");
+            if fault == fault_code::CONTROL_LAW {
+                if let Some(f) = ControlFault::from_code(detail) {
+                    m.push_str(&format!(" ({f})"));
+                }
+            }
+            if let Some(p) = self.plant_period_s {
+                m.push_str(&format!("; the plant's states advance by {:.6} s per state", p));
+            }
+            return Some(m);
+        }
+        if let Some(r) = self.held {
+            return Some(format!("the run ended holding the arm: re-sync refused: {r}"));
+        }
+        if let Some(g) = self.guard {
+            return Some(format!("the joint-limit guard tripped: joint {} at {:.4} rad, bound {} rad", g.joint, g.theta, g.bound));
+        }
+        None
+    }
 }
 
 /// Errors that prevent the loop from running at all.
@@ -64,7 +100,7 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         rtarm_control::TickError::Controller(e) => DaemonError::Controller(e),
         rtarm_control::TickError::Safety(e) => setup_error("use the safety config", e),
     })?;
-    let saver = start_checkpoints(cfg, &mut tick)?;
+    let (saver, restored_run) = start_checkpoints(cfg, &mut tick)?;
     // The reporter thread first: it must not inherit the loop's real-time policy.
     let reporter = Reporter::start().map_err(DaemonError::Stats)?;
     let rt = rtarm_ipc::rt::apply(&cfg.realtime);
@@ -77,13 +113,35 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         Received::Message(m) => m,
         Received::Shutdown => {
             reporter.finish(Window::new());
-            return Ok(DaemonReport { end: DaemonEnd::Signal, ticks: 0, deadline_misses: 0, skipped_periods: 0, telemetry_undelivered: 0 });
+            return Ok(DaemonReport {
+                end: DaemonEnd::Signal,
+                ticks: 0,
+                deadline_misses: 0,
+                skipped_periods: 0,
+                telemetry_undelivered: 0,
+                held: None,
+                guard: None,
+                plant_period_s: None,
+            });
         }
         Received::Timeout => {
             return Err(DaemonError::NoPlant { service: instance.state_service(), timeout_ms: t.startup_timeout_ms });
         }
     };
     tracing::info!(first_seq = first.header.seq, "plant found; running");
+    // A controller restarted while the plant ran on resumes the run's path.
+    let resume_path = match restored_run {
+        Some(run) if run.session == first.session => {
+            tick.controller_mut().set_path_origin(run.origin);
+            tracing::info!(session = run.session, t0_s = run.origin.t0_s, "same plant session as the checkpoint: resuming its path");
+            true
+        }
+        Some(run) => {
+            tracing::info!(checkpoint_session = run.session, session = first.session, "a new plant session: a new path from the first state");
+            false
+        }
+        None => false,
+    };
     let id = instance.id();
     let period_ns = rtarm_ipc::period_ns(cfg.controller.rate_hz);
     let t0 = clock::now_ns();
@@ -94,12 +152,17 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         io,
         live_cfg: cfg.controller,
         tick,
-        sup: Supervisor::new(id, cfg.on_plant_shutdown, &first),
+        sup: Supervisor::new(id, cfg.on_plant_shutdown, cfg.controller.period_s(), &first),
         builder: TelemetryBuilder { instance_id: id, period_s: cfg.controller.period_s(), rt_flags: rt.flags, rt_priority: rt.priority },
         reporter,
         window: Window::new(),
         saver,
         control_fault: None,
+        arm_hold: None,
+        guard: None,
+        resume_path,
+        time_offset_s: 0.0,
+        last_t_s: None,
         ticks: 0,
         tel_seq: 0,
         t0,
@@ -118,17 +181,25 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
 }
 
 /// Restores the estimate from the checkpoint, if one is configured, and starts
-/// the thread that saves it.
-fn start_checkpoints(cfg: &DaemonConfig, tick: &mut Tick) -> Result<Option<Saver>, DaemonError> {
-    let Some(c) = &cfg.checkpoint else { return Ok(None) };
-    match crate::checkpoint::restore_or_initial(tick.controller_mut(), &c.path) {
-        RestoreOutcome::Restored { ticks, created_unix_s } => {
-            tracing::info!(path = %c.path.display(), ticks, created_unix_s, "estimate restored from the checkpoint")
+/// the thread that saves it. Returns the saver and the run the checkpoint was
+/// taken in.
+fn start_checkpoints(cfg: &DaemonConfig, tick: &mut Tick) -> Result<(Option<Saver>, Option<RunPoint>), DaemonError> {
+    let Some(c) = &cfg.checkpoint else { return Ok((None, None)) };
+    let run = match crate::checkpoint::restore_or_initial(tick.controller_mut(), &c.path) {
+        RestoreOutcome::Restored { ticks, created_unix_s, run } => {
+            tracing::info!(path = %c.path.display(), ticks, created_unix_s, "estimate restored from the checkpoint");
+            run
         }
-        RestoreOutcome::NoCheckpoint => tracing::info!(path = %c.path.display(), "no checkpoint yet: configured initial estimate"),
-        RestoreOutcome::Refused(e) => tracing::error!("checkpoint refused, using the configured initial estimate: {e}"),
-    }
-    Ok(Some(Saver::start(c.path.clone()).map_err(DaemonError::Stats)?))
+        RestoreOutcome::NoCheckpoint => {
+            tracing::info!(path = %c.path.display(), "no checkpoint yet: configured initial estimate");
+            None
+        }
+        RestoreOutcome::Refused(e) => {
+            tracing::error!("checkpoint refused, using the configured initial estimate: {e}");
+            None
+        }
+    };
+    Ok((Some(Saver::start(c.path.clone()).map_err(DaemonError::Stats)?), run))
 }
 
 /// The daemon's ports: state in, command and telemetry out, the parameter service.
@@ -196,6 +267,17 @@ struct Daemon<'a> {
     window: Window,
     saver: Option<Saver>,
     control_fault: Option<ControlFault>,
+    /// Holding the arm since a refused re-sync: where, and why. Terminal: the
+    /// run ends holding (exit 2).
+    arm_hold: Option<(VecN, ResyncRefusal)>,
+    /// The joint guard's trip, once it tripped.
+    guard: Option<GuardTrip>,
+    /// The path was restored from the checkpoint: the first tick re-syncs to it.
+    resume_path: bool,
+    /// Run time = state seq x T + offset; the offset keeps the run's time
+    /// counting across a new plant session (whose sequence starts again).
+    time_offset_s: f64,
+    last_t_s: Option<f64>,
     /// Control ticks run (the command sequence number).
     ticks: u64,
     tel_seq: u64,
@@ -379,26 +461,36 @@ impl Daemon<'_> {
         allocs: u32,
     ) -> Result<Option<DaemonEnd>, DaemonError> {
         let seq = state.header.seq;
-        // Re-sync after a hold, a plant restart (new session) or a gap: a fresh
-        // control law (filters and trajectory anchored at this state), the
-        // learned estimate carried over.
-        let carried = if resync {
-            let Ok(carried) = self.tick.resync(self.live_cfg) else {
-                return Ok(Some(DaemonEnd::Fault { fault: fault_code::CONTROL_LAW, detail: 0, state_seq: seq }));
-            };
+        let t_s = self.run_time(seq, resync);
+        let arm = arm_state(state);
+        // Re-sync after a hold, a plant restart (new session), a gap or a
+        // controller restart: the law resumes its path at the run's time
+        // through a checked transition, or the arm is held (rtarm_control::resync).
+        // (take first: `||` would skip it when the supervisor already asks for a re-sync)
+        let resume = std::mem::take(&mut self.resume_path);
+        let resync = resync || resume;
+        let mut refused = None;
+        if resync {
             if self.cfg.timing.pacing == Pacing::Timer {
                 // A new deadline grid from now.
                 self.t0 = clock::now_ns();
                 self.slot = 0;
             }
-            Some(carried)
-        } else {
-            None
-        };
+            if self.arm_hold.is_none() {
+                if let Err(r) = self.tick.resync(t_s, &arm) {
+                    self.arm_hold = Some((VecN::from(state.theta), r));
+                    self.sup.on_arm_hold();
+                    refused = Some(r);
+                }
+            }
+        }
 
-        // The law and the shaping; time from the sequence number, as in the in-process runner.
-        let t_s = seq as f64 * self.builder.period_s;
-        let out = match self.tick.step(t_s, &arm_state(state)) {
+        // The law (or the hold) and the shaping; time from the sequence number, as in the in-process runner.
+        let stepped = match &self.arm_hold {
+            Some((theta_hold, _)) => self.tick.hold(t_s, theta_hold, &arm),
+            None => self.tick.step(t_s, &arm),
+        };
+        let out = match stepped {
             Ok(o) => o,
             Err(f) => {
                 self.control_fault = Some(f);
@@ -406,6 +498,9 @@ impl Daemon<'_> {
             }
         };
         let guard_first = out.guard.is_some() && self.sup.on_guard_trip();
+        if self.guard.is_none() {
+            self.guard = out.guard;
+        }
 
         let mut cmd = TorqueCommand {
             header: Header::new(self.builder.instance_id, self.ticks, 0),
@@ -423,15 +518,17 @@ impl Daemon<'_> {
         self.send(&cmd)?;
         rtarm_ipc::notify::ready(); // a good cycle is out: READY=1 (a store; sent off the loop)
 
-        self.publish_tick(state, &out, resync, scheduled, woke_ns, arrival_ns, cmd_ns, allocs)?;
+        self.publish_tick(state, &out, t_s, resync, scheduled, woke_ns, arrival_ns, cmd_ns, allocs)?;
 
         // Events of this tick, logged once its command and telemetry are out.
-        if let Some(carried) = carried {
+        if resync {
             let (session, n) = (state.session, self.sup.resyncs());
-            match carried {
-                None => tracing::info!(session, seq, resyncs = n, "re-synchronised with the plant"),
-                Some(e) => tracing::warn!(session, seq, resyncs = n, error = %e,
-                    "re-synchronised with the plant; the learned estimate could not be carried over, configured initial values used"),
+            match (refused, self.tick.controller().blend()) {
+                (Some(r), _) => tracing::error!(session, seq, t_s, resyncs = n, "re-sync refused, holding the arm: {r}"),
+                (None, _) if self.arm_hold.is_some() => tracing::warn!(session, seq, t_s, resyncs = n, "re-synchronised; still holding the arm"),
+                (None, Some(b)) => tracing::info!(session, seq, t_s, resyncs = n, transition_s = b.duration_s(),
+                    "re-synchronised with the plant: resuming the path"),
+                (None, None) => tracing::info!(session, seq, t_s, resyncs = n, "re-synchronised with the plant"),
             }
         }
         if let (true, Some(trip)) = (guard_first, out.guard) {
@@ -440,12 +537,30 @@ impl Daemon<'_> {
         Ok(self.between_ticks(cmd_ns))
     }
 
+    /// The run's time at state `seq`: seq x T, plus the offset that keeps it
+    /// counting forward when a re-sync comes from a new plant session (whose
+    /// sequence starts again), so the path resumes where the run is, never
+    /// from its start.
+    fn run_time(&mut self, seq: u64, resync: bool) -> f64 {
+        let period = self.builder.period_s;
+        let mut t = seq as f64 * period + self.time_offset_s;
+        if let Some(last) = self.last_t_s {
+            if resync && t <= last {
+                self.time_offset_s += last + period - t;
+                t = last + period;
+            }
+        }
+        self.last_t_s = Some(t);
+        t
+    }
+
     /// The telemetry of a control tick.
     #[allow(clippy::too_many_arguments)]
     fn publish_tick(
         &mut self,
         state: &JointState,
         out: &TickOutput,
+        t_s: f64,
         resync: bool,
         scheduled: Option<u64>,
         woke_ns: u64,
@@ -466,8 +581,12 @@ impl Daemon<'_> {
             heap_allocations: allocs,
         };
         let mut tel = self.builder.tick(self.tel_seq, state, out, timing, &self.counters());
+        tel.t_s = t_s;
         if out.guard.is_some() {
             tel.fault = fault_code::JOINT_GUARD;
+        } else if self.arm_hold.is_some() {
+            tel.fault = fault_code::RESYNC_HOLD;
+            tel.flags |= telemetry_flags::HOLDING;
         }
         if missed {
             tel.flags |= telemetry_flags::DEADLINE_MISSED;
@@ -510,7 +629,7 @@ impl Daemon<'_> {
         // handed to the saver thread.
         if let (Some(at), Some(sv), Some(c)) = (self.next_checkpoint, &self.saver, &self.cfg.checkpoint) {
             if cmd_ns >= at {
-                sv.submit(Checkpoint::capture(self.tick.controller(), self.ticks, 0));
+                sv.submit(Checkpoint::capture(self.tick.controller(), self.ticks, 0, self.sup.last_state().session));
                 self.next_checkpoint = Some(cmd_ns + (c.interval_s * 1e9) as u64);
             }
         }
@@ -550,23 +669,28 @@ impl Daemon<'_> {
             DaemonEnd::Fault { state_seq, .. } => state_seq,
             _ => self.sup.expected_seq(),
         };
-        self.send_safe(final_state_seq, command_flags::SHUTDOWN)?;
-        if end != DaemonEnd::Completed {
-            self.record_stop(end, final_state_seq);
-        }
         let report = DaemonReport {
             end,
             ticks: self.ticks,
             deadline_misses: self.misses,
             skipped_periods: self.skipped,
             telemetry_undelivered: self.undelivered,
+            held: self.arm_hold.map(|(_, r)| r),
+            guard: self.guard,
+            plant_period_s: self.sup.rate_mismatch(),
         };
+        // The plant's run fails with ours (command_flags::FAULT).
+        let fault_flag = if report.failure().is_some() { command_flags::FAULT } else { 0 };
+        self.send_safe(final_state_seq, command_flags::SHUTDOWN | fault_flag)?;
+        if end != DaemonEnd::Completed {
+            self.record_stop(end, final_state_seq);
+        }
         self.reporter.finish(self.window);
         if let Some(sv) = self.saver {
             // The last estimate, saved on shutdown whatever the reason (a fault
             // leaves the estimate as it was before the faulty tick).
             let unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-            sv.finish(Checkpoint::capture(self.tick.controller(), self.ticks, unix));
+            sv.finish(Checkpoint::capture(self.tick.controller(), self.ticks, unix, self.sup.last_state().session));
         }
         // Before exiting, the plant must have read the last command (iceoryx2 drops
         // the unread samples of a publisher that is gone): wait for the plant's last

@@ -59,6 +59,20 @@ pub fn state_is_plausible(m: &JointState) -> bool {
 /// Minimum time between two fault log lines (telemetry has every fault).
 const FAULT_LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
+/// Consecutive states with SAFE_TORQUE while controlling that make a fault
+/// ([`fault_code::SAFE_TORQUE_STREAM`]): the plant is not applying what the law
+/// believes it applies. More than the state buffer (8) a late controller can
+/// find queued after a stall, and 25 ms at 1 kHz.
+pub const SAFE_TORQUE_STREAM_STATES: u32 = 25;
+
+/// States of one session after which the plant's period is measured from its
+/// `t_s` ([`fault_code::RATE_MISMATCH`]).
+pub const RATE_CHECK_STATES: u64 = 50;
+
+/// Largest relative difference between the plant's measured period and the
+/// controller's before it is [`fault_code::RATE_MISMATCH`].
+pub const RATE_TOLERANCE: f64 = 0.05;
+
 /// The supervisor's state: the plant session and sequence we are locked to,
 /// hold, counters.
 #[derive(Debug, Clone)]
@@ -74,11 +88,20 @@ pub struct Supervisor {
     guard_reported: bool,
     last_state: JointState,
     next_fault_log_ns: u64,
+    /// The controller's period, s.
+    period_s: f64,
+    /// (session, seq, t_s) the plant's period is measured from.
+    rate_ref: Option<(u32, u64, f64)>,
+    /// The plant's measured period when it did not match, s.
+    rate_mismatch: Option<f64>,
+    /// Consecutive controlled states carrying SAFE_TORQUE.
+    safe_torque_run: u32,
 }
 
 impl Supervisor {
-    /// A supervisor for `instance_id` that has seen `first` arrive (not yet judged).
-    pub fn new(instance_id: u32, on_plant_shutdown: PlantShutdownPolicy, first: &JointState) -> Self {
+    /// A supervisor for `instance_id` at the controller's period `period_s` that
+    /// has seen `first` arrive (not yet judged).
+    pub fn new(instance_id: u32, on_plant_shutdown: PlantShutdownPolicy, period_s: f64, first: &JointState) -> Self {
         Supervisor {
             instance_id,
             on_plant_shutdown,
@@ -90,6 +113,10 @@ impl Supervisor {
             guard_reported: false,
             last_state: *first,
             next_fault_log_ns: 0,
+            period_s,
+            rate_ref: None,
+            rate_mismatch: None,
+            safe_torque_run: 0,
         }
     }
 
@@ -148,10 +175,49 @@ impl Supervisor {
             self.resyncs = self.resyncs.saturating_add(1);
             self.holding = false;
         }
+        let first_of_sync = resync || self.sync.is_none();
         self.sync = Some((state.session, h.seq + 1));
         self.expected_seq = h.seq + 1;
         self.last_state = *state;
+        if first_of_sync {
+            self.safe_torque_run = 0;
+            self.rate_ref = Some((state.session, h.seq, state.t_s));
+        } else if let Some(end) = self.check_stream(state) {
+            return Verdict::Stop(end);
+        }
         Verdict::Control { resync }
+    }
+
+    /// The checks over consecutive controlled states of one session: the
+    /// plant's period against ours, and a stream of SAFE_TORQUE answers.
+    fn check_stream(&mut self, state: &JointState) -> Option<DaemonEnd> {
+        let seq = state.header.seq;
+        let fault = |fault| Some(DaemonEnd::Fault { fault, detail: 0, state_seq: seq });
+        if state.status & state_status::SAFE_TORQUE != 0 {
+            self.safe_torque_run += 1;
+            if self.safe_torque_run >= SAFE_TORQUE_STREAM_STATES {
+                return fault(fault_code::SAFE_TORQUE_STREAM);
+            }
+        } else {
+            self.safe_torque_run = 0;
+        }
+        if let Some((session, seq0, t0)) = self.rate_ref {
+            if session == state.session && seq >= seq0 + RATE_CHECK_STATES {
+                self.rate_ref = None;
+                let measured = (state.t_s - t0) / (seq - seq0) as f64;
+                if !((measured - self.period_s).abs() <= RATE_TOLERANCE * self.period_s) {
+                    self.rate_mismatch = Some(measured);
+                    return fault(fault_code::RATE_MISMATCH);
+                }
+            }
+        }
+        None
+    }
+
+    /// The plant's period measured from its state times, when it differed from
+    /// the controller's (the [`fault_code::RATE_MISMATCH`] stop), s.
+    pub fn rate_mismatch(&self) -> Option<f64> {
+        self.rate_mismatch
     }
 
     /// No new state within the peer timeout (stale plant): hold the safe state
@@ -162,6 +228,12 @@ impl Supervisor {
         } else {
             self.fault(fault_code::PEER_TIMEOUT, self.last_state.header.seq, true, now_ns)
         }
+    }
+
+    /// A re-sync was refused and the arm is held: a fault, counted once (the
+    /// hold is terminal).
+    pub fn on_arm_hold(&mut self) {
+        self.faults = self.faults.saturating_add(1);
     }
 
     /// The joint guard tripped: counted once per run (the trip is latched).
@@ -247,7 +319,7 @@ mod tests {
 
     fn running(policy: PlantShutdownPolicy) -> Supervisor {
         let first = state(7, 0);
-        let mut s = Supervisor::new(ID, policy, &first);
+        let mut s = Supervisor::new(ID, policy, 1e-3, &first);
         assert_eq!(s.on_state(&first, 0), Verdict::Control { resync: false });
         assert_eq!(s.on_state(&state(7, 1), 0), Verdict::Control { resync: false });
         s
@@ -379,6 +451,54 @@ mod tests {
         // A new plant: re-sync, the hold ends.
         assert_eq!(s.on_state(&state(9, 0), 0), Verdict::Control { resync: true });
         assert!(!s.holding());
+    }
+
+    #[test]
+    fn a_stream_of_safe_torque_answers_stops_the_loop() {
+        let mut s = running(PlantShutdownPolicy::Stop);
+        let mut seq = 2;
+        // Fewer in a row than the bound, then a normal state: no fault.
+        for _ in 0..SAFE_TORQUE_STREAM_STATES - 1 {
+            let mut m = state(7, seq);
+            m.status = state_status::SAFE_TORQUE;
+            assert_eq!(s.on_state(&m, 0), Verdict::Control { resync: false });
+            seq += 1;
+        }
+        assert_eq!(s.on_state(&state(7, seq), 0), Verdict::Control { resync: false });
+        seq += 1;
+        for k in 0..SAFE_TORQUE_STREAM_STATES {
+            let mut m = state(7, seq);
+            m.status = state_status::SAFE_TORQUE;
+            let v = s.on_state(&m, 0);
+            if k + 1 < SAFE_TORQUE_STREAM_STATES {
+                assert_eq!(v, Verdict::Control { resync: false });
+            } else {
+                assert_eq!(v, Verdict::Stop(DaemonEnd::Fault { fault: fault_code::SAFE_TORQUE_STREAM, detail: 0, state_seq: seq }));
+            }
+            seq += 1;
+        }
+    }
+
+    #[test]
+    fn a_plant_at_another_rate_is_a_rate_mismatch() {
+        // A plant at 500 Hz (t_s advancing 2 ms per state) against a 1 kHz controller.
+        let at = |seq: u64| JointState { t_s: seq as f64 * 2e-3, ..state(7, seq) };
+        let mut s = Supervisor::new(ID, PlantShutdownPolicy::Stop, 1e-3, &at(0));
+        for seq in 0..RATE_CHECK_STATES {
+            assert_eq!(s.on_state(&at(seq), 0), Verdict::Control { resync: false }, "state {seq}");
+        }
+        let n = RATE_CHECK_STATES;
+        assert_eq!(
+            s.on_state(&at(n), 0),
+            Verdict::Stop(DaemonEnd::Fault { fault: fault_code::RATE_MISMATCH, detail: 0, state_seq: n })
+        );
+        assert!((s.rate_mismatch().unwrap() - 2e-3).abs() < 1e-15);
+        // 4 % off is within the tolerance; the check runs once per session.
+        let at = |seq: u64| JointState { t_s: seq as f64 * 1.04e-3, ..state(7, seq) };
+        let mut s = Supervisor::new(ID, PlantShutdownPolicy::Stop, 1e-3, &at(0));
+        for seq in 0..3 * RATE_CHECK_STATES {
+            assert_eq!(s.on_state(&at(seq), 0), Verdict::Control { resync: false }, "state {seq}");
+        }
     }
 
     #[test]

@@ -85,7 +85,7 @@ fn learned() -> (Controller, Sim, Checkpoint) {
     let mut ctrl = Controller::new(cfg).unwrap();
     let mut sim = Sim::new(cfg);
     sim.run(&mut ctrl, 3000);
-    let cp = Checkpoint::capture(&ctrl, sim.tick, 1_700_000_000);
+    let cp = Checkpoint::capture(&ctrl, sim.tick, 1_700_000_000, 77);
     (ctrl, sim, cp)
 }
 
@@ -128,6 +128,17 @@ fn documented_bytes(version: u32, cp: &Checkpoint) -> Vec<u8> {
     varint(cp.ticks, &mut b);
     for v in cp.state.psi_hat.iter().chain(cp.state.gamma_inv.iter().flatten()) {
         b.extend(v.to_le_bytes());
+    }
+    // Version 2: the run (option tag, session varint, t0_s, start[2]).
+    match &cp.run {
+        None => b.push(0),
+        Some(r) => {
+            b.push(1);
+            varint(u64::from(r.session), &mut b);
+            for v in [r.origin.t0_s, r.origin.start_m[0], r.origin.start_m[1]] {
+                b.extend(v.to_le_bytes());
+            }
+        }
     }
     let crc = crc32_ref(&b);
     b.extend(crc.to_le_bytes());
@@ -189,9 +200,12 @@ fn a_restored_estimator_is_bit_identical_and_steps_identically() {
     // Restart: a fresh controller continues from the checkpoint, bit for bit.
     let mut b = fresh();
     match checkpoint::restore_or_initial(&mut b, &path) {
-        RestoreOutcome::Restored { ticks, created_unix_s } => {
+        RestoreOutcome::Restored { ticks, created_unix_s, run } => {
             assert_eq!(ticks, 3000);
             assert_eq!(created_unix_s, 1_700_000_000);
+            assert_eq!(run, cp.run);
+            assert_eq!(run.unwrap().session, 77);
+            assert_eq!(run.unwrap().origin, a.path_origin().unwrap());
         }
         other => panic!("not restored: {other:?}"),
     }
@@ -236,10 +250,10 @@ fn the_file_is_exactly_the_documented_bytes() {
     let path = dir.path().join("estimator.ckp");
     checkpoint::save_atomic(&path, &cp).unwrap();
     let bytes = std::fs::read(&path).unwrap();
-    assert_eq!(bytes, documented_bytes(1, &cp));
-    // Parsed field by field: magic, version 1, ticks = 3000 as a two-byte varint, CRC.
+    assert_eq!(bytes, documented_bytes(2, &cp));
+    // Parsed field by field: magic, version 2, ticks = 3000 as a two-byte varint, CRC.
     assert_eq!(&bytes[..8], b"RTARMCKP");
-    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 1);
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()), 2);
     let n = bytes.len();
     assert_eq!(u32::from_le_bytes(bytes[n - 4..].try_into().unwrap()), crc32_ref(&bytes[..n - 4]));
     // fingerprint: 10 varint bytes (top bit set) ; 1.7e9 s: 5 bytes; 3000: 2 bytes.
@@ -248,9 +262,13 @@ fn the_file_is_exactly_the_documented_bytes() {
     varint(1_700_000_000, &mut head);
     varint(3000, &mut head);
     assert_eq!(&bytes[12..12 + head.len()], &head[..]);
-    assert_eq!(n, 12 + head.len() + 8 * (Q + Q * Q) + 4);
+    // run: tag 1, session 77 (one byte), t0_s and start: 3 f64.
+    assert_eq!(n, 12 + head.len() + 8 * (Q + Q * Q) + 1 + 1 + 24 + 4);
     assert!((checkpoint::MIN_FILE_LEN..=checkpoint::MAX_FILE_LEN).contains(&n));
-    assert_eq!((checkpoint::MIN_FILE_LEN, checkpoint::MAX_FILE_LEN), (899, 926));
+    assert_eq!((checkpoint::MIN_FILE_LEN, checkpoint::MAX_FILE_LEN), (900, 956));
+    let run = 12 + head.len() + 8 * (Q + Q * Q);
+    assert_eq!(&bytes[run..run + 2], &[1, 77]);
+    assert_eq!(f64::from_le_bytes(bytes[run + 2..run + 10].try_into().unwrap()), 0.0, "t0_s of a run from t = 0");
     // psi_hat then gamma_inv row-major, f64 LE.
     let f = |k: usize| f64::from_le_bytes(bytes[12 + head.len() + 8 * k..][..8].try_into().unwrap());
     assert_eq!(f(0).to_bits(), cp.state.psi_hat[0].to_bits());
@@ -316,8 +334,8 @@ fn every_flipped_byte_is_refused_with_the_matching_error() {
         std::fs::write(&path, &bytes).unwrap();
         match checkpoint::load(&path, cp.fingerprint) {
             Err(CheckpointError::BadMagic { .. }) if k < 8 => {}
-            Err(CheckpointError::UnsupportedVersion { found, supported: 1, .. }) if (8..12).contains(&k) => {
-                assert_eq!(found, 1 ^ (0x5a << (8 * (k - 8))));
+            Err(CheckpointError::UnsupportedVersion { found, supported: 2, .. }) if (8..12).contains(&k) => {
+                assert_eq!(found, 2 ^ (0x5a << (8 * (k - 8))));
             }
             Err(CheckpointError::Crc { stored, computed, .. }) if k >= 12 => {
                 let n = bytes.len();
@@ -343,8 +361,8 @@ fn every_truncation_is_refused_without_panicking() {
     for len in 0..good.len() {
         std::fs::write(&path, &good[..len]).unwrap();
         match checkpoint::load(&path, cp.fingerprint) {
-            Err(CheckpointError::Size { len: l, min: 899, max: 926, .. }) if len < 899 => assert_eq!(l, len as u64),
-            Err(CheckpointError::Crc { .. }) if len >= 899 => {}
+            Err(CheckpointError::Size { len: l, min: 900, max: 956, .. }) if len < 900 => assert_eq!(l, len as u64),
+            Err(CheckpointError::Crc { .. }) if len >= 900 => {}
             other => panic!("truncated to {len} bytes: {other:?}"),
         }
     }
@@ -357,7 +375,7 @@ fn every_truncation_is_refused_without_panicking() {
     assert!(matches!(checkpoint::load(&path, cp.fingerprint), Err(CheckpointError::BadMagic { .. })));
     std::fs::write(&path, &good[..600]).unwrap();
     let err = assert_refused_and_initial(&path);
-    assert!(err.to_string().contains("600 bytes, a version-1 checkpoint has 899 to 926 bytes"), "{err}");
+    assert!(err.to_string().contains("600 bytes, a version-2 checkpoint has 900 to 956 bytes"), "{err}");
 }
 
 #[test]
@@ -377,14 +395,14 @@ fn wrong_magic_and_future_version_are_refused() {
     std::fs::write(&path, "[checkpoint]\npath = \"x\"\n").unwrap();
     assert!(matches!(checkpoint::load(&path, cp.fingerprint), Err(CheckpointError::BadMagic { .. })));
 
-    let future = documented_bytes(2, &cp);
+    let future = documented_bytes(3, &cp);
     std::fs::write(&path, &future).unwrap();
     match checkpoint::load(&path, cp.fingerprint) {
-        Err(CheckpointError::UnsupportedVersion { found: 2, supported: 1, .. }) => {}
+        Err(CheckpointError::UnsupportedVersion { found: 3, supported: 2, .. }) => {}
         other => panic!("{other:?}"),
     }
     let err = assert_refused_and_initial(&path);
-    assert!(err.to_string().contains("format version 2 is not supported (this build reads version 1)"), "{err}");
+    assert!(err.to_string().contains("format version 3 is not supported (this build reads version 2)"), "{err}");
 }
 
 #[test]
@@ -423,7 +441,7 @@ fn implausible_estimates_with_a_valid_crc_are_refused_by_restore() {
         f(&mut c.state);
         checkpoint::save_atomic(&path, &c).unwrap();
         // The file itself is sound; the estimate is what gets refused.
-        assert_eq!(std::fs::read(&path).unwrap(), documented_bytes(1, &c));
+        assert_eq!(std::fs::read(&path).unwrap(), documented_bytes(2, &c));
         assert!(checkpoint::load(&path, cp.fingerprint).is_ok());
         match assert_refused_and_initial(&path) {
             CheckpointError::Restore { source, .. } => source,
@@ -483,7 +501,7 @@ fn implausible_estimates_with_a_valid_crc_are_refused_by_restore() {
         other => panic!("{other}"),
     }
     // A payload with a trailing byte under a valid CRC.
-    let mut bytes = documented_bytes(1, &cp);
+    let mut bytes = documented_bytes(2, &cp);
     let n = bytes.len();
     bytes.insert(n - 4, 0);
     fix_crc(&mut bytes);

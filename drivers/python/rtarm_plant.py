@@ -70,6 +70,8 @@ MODE_RESET = 3
 
 # TorqueCommand.flags bits (protocol command_flags).
 FLAG_SHUTDOWN = 1 << 0
+# With FLAG_SHUTDOWN: the controller's run ended in a fault, a hold or a guard trip.
+FLAG_FAULT = 1 << 1
 
 #: Largest torque magnitude a command may carry, N m (plant-sim server.rs).
 MAX_COMMAND_TORQUE_NM = 1e4
@@ -416,6 +418,11 @@ def _validate(c):
     d = c["deadline_ms"]
     if not (_finite(d) and 0.0 < d <= 60_000.0):
         raise _OutOfRange("watchdog.deadline-ms", d, "must lie in (0, 60000] ms")
+    min_ms = 2.0 * 1e3 / c["rate_hz"]
+    if not d >= min_ms:
+        raise _OutOfRange("watchdog.deadline-ms", d,
+                          f"must be at least 2 periods ({_fmt(min_ms)} ms at rate-hz = {_fmt(c['rate_hz'])}); "
+                          "a shorter deadline applies the safe torque to nearly every command")
     if not 1 <= c["latch_after_misses"] <= 1_000_000:
         raise _OutOfRange("watchdog.latch-after-misses", c["latch_after_misses"], "must lie in [1, 1000000]")
     for i, kd in enumerate(c["braking_kd_nms"]):
@@ -1129,6 +1136,9 @@ def _loop(cfg, ports, my_id, version, period_ns, period_s, pacing, wake, margin_
                     counters["ignored_shutdown"] += 1
                     continue
                 end, final_status, controller_done = "controller-shutdown", 0, True
+                if cmd.flags & FLAG_FAULT:
+                    # The controller's run failed: so does ours (exit 2, as rtarm-plant-sim).
+                    end = Fault("the controller stopped after a fault, a hold or a joint-guard trip (see its log)")
                 break
             if cmd.state_seq != seq:
                 # An answer to an older state (it arrived after we moved on).

@@ -4,7 +4,8 @@
 //! binary's `main` is this plus its own `run`.
 //!
 //! Exit status: 0 stopped normally; 1 bad config, setup failure (nothing
-//! started or the peer never came); 2 the run ended in a fault.
+//! started or the peer never came); 2 the run ended in a fault (a hold and a
+//! guard trip included); 64 (EX_USAGE) a usage error.
 
 use crate::config_file::ConfigFile;
 use crate::{IpcConfig, RunLimits};
@@ -24,6 +25,23 @@ pub struct Args {
     /// -v info, -vv debug. Without -v, RUST_LOG applies (default: info).
     #[arg(short, long, action = ArgAction::Count)]
     pub verbose: u8,
+}
+
+/// EX_USAGE of sysexits.h: the exit status of a usage error (bad flags).
+pub const EXIT_USAGE: u8 = 64;
+
+/// Parses the command line; a usage error prints clap's message and exits 64
+/// (EX_USAGE), not 2, which is the status of a run that ended in a fault.
+/// `--help` and `--version` print and exit 0.
+pub fn parse_args<T: clap::Parser>() -> T {
+    match T::try_parse() {
+        Ok(t) => t,
+        Err(e) => {
+            let code = if e.use_stderr() { i32::from(EXIT_USAGE) } else { 0 };
+            let _ = e.print();
+            std::process::exit(code);
+        }
+    }
 }
 
 /// A participant's config file: what the skeleton needs of it.

@@ -16,9 +16,10 @@ use std::process::ExitCode;
 const EXIT_STATUS: &str = "\
 Exit status:
   0  every scenario ran to its end
-  1  error: bad arguments, unreadable or malformed scenario file, I/O failure
-  2  at least one scenario ended early in a controller or plant fault
-     (its summary.json and figures are still written)";
+  1  error: unreadable or malformed scenario file, I/O failure
+  2  at least one scenario ended in a fault, a hold or a joint-guard trip
+     (its summary.json and figures are still written)
+ 64  usage error (bad flags or arguments)";
 
 /// Scenario files run when no --scenario is given, relative to the workspace root.
 const DEFAULT_SCENARIOS: [&str; 2] = ["deploy/scenarios/paper-ks2.toml", "deploy/scenarios/paper-ks0.toml"];
@@ -52,6 +53,10 @@ enum Command {
         /// Output directory (default: the log's directory).
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
+        /// Overwrite summary.json and figures already in the output directory
+        /// (a run's own outputs, with its `ipc` block, are otherwise kept).
+        #[arg(long)]
+        force: bool,
     },
     /// Export a telemetry log.
     Export {
@@ -222,20 +227,15 @@ pub fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => {
             let _ = e.print();
-            // clap exits 2 on usage errors; here 2 means "a scenario faulted" (for
-            // `conformance`, a setup error, which a usage error is).
-            let conformance = std::env::args().skip(1).find(|a| !a.starts_with('-')).is_some_and(|a| a == "conformance");
-            return match (e.use_stderr(), conformance) {
-                (false, _) => ExitCode::SUCCESS,
-                (true, true) => ExitCode::from(2),
-                (true, false) => ExitCode::from(1),
-            };
+            // A usage error exits 64 (EX_USAGE, as the daemon and the plant):
+            // 2 means "a scenario faulted" (for `conformance`, a setup error).
+            return if e.use_stderr() { ExitCode::from(rtarm_ipc::participant::EXIT_USAGE) } else { ExitCode::SUCCESS };
         }
     };
     init_tracing(cli.verbose);
     let result = match &cli.command {
         Command::Run(args) => run(args),
-        Command::Plot { log, out } => plot_cmd(log, out.as_deref()),
+        Command::Plot { log, out, force } => plot_cmd(log, out.as_deref(), *force),
         Command::Export { csv: _, log, output } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
         Command::Bench(args) => bench(args),
         Command::Conformance(args) => return conformance_cmd(args),
@@ -282,11 +282,30 @@ fn error_report(e: &anyhow::Error) -> String {
     out
 }
 
-fn plot_cmd(log: &Path, out: Option<&Path>) -> anyhow::Result<Outcome> {
+fn plot_cmd(log: &Path, out: Option<&Path>, force: bool) -> anyhow::Result<Outcome> {
     let dir = match out {
         Some(d) => d.to_path_buf(),
         None => log.parent().map_or_else(|| PathBuf::from("."), Path::to_path_buf),
     };
+    if !force {
+        // What plot_log writes: summary.json and fig*.png.
+        let existing: Vec<String> = std::fs::read_dir(&dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n == "summary.json" || (n.starts_with("fig") && n.ends_with(".png")))
+            .collect();
+        if !existing.is_empty() {
+            let mut existing = existing;
+            existing.sort();
+            anyhow::bail!(
+                "{} already holds {} (a run's own outputs?): not overwritten; pass --out DIR for another directory, or --force",
+                dir.display(),
+                existing.join(", ")
+            );
+        }
+    }
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let figures = plot_log(log, &dir)?;
     for f in &figures {
@@ -415,8 +434,10 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         run.frames.len()
     );
     let (_, mut trace) = trace_from_log(&contents)?;
-    // A frame with a fault code is the controller's record of its safe stop.
-    let fault_frame = contents.frames.iter().find(|f| f.fault != rtarm_protocol::fault_code::NONE);
+    // The fault that ended the run: the stop record's (the FINAL frame), or a hold
+    // or a guard trip the run ended in. Faults the controller recovered from
+    // (a stale or restarted plant, a bad message) are counted, not the end.
+    let fault_frame = terminal_fault(&contents.frames);
     if let Some(f) = fault_frame {
         let control = (f.fault == rtarm_protocol::fault_code::CONTROL_LAW)
             .then(|| rtarm_control::ControlFault::from_code(f.fault_detail))
@@ -425,7 +446,7 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
             // The same fault, worded as the in-process runner words it.
             Some(fault) => RunFault::Controller { t_s: f.t_s, fault },
             None => RunFault::Process(format!(
-                "controller stopped with fault code {} ({}) at t = {:.3} s; see {}",
+                "the run ended in fault code {} ({}) at t = {:.3} s; see {}",
                 f.fault,
                 fault_name(f.fault),
                 f.t_s,
@@ -455,6 +476,16 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         gains: summary::gains_in_effect(&run.frames),
     };
     Ok((trace, ipc))
+}
+
+/// The frame of the fault a run ended in (see `run_two_processes`), if any.
+fn terminal_fault(frames: &[rtarm_protocol::Telemetry]) -> Option<&rtarm_protocol::Telemetry> {
+    use rtarm_protocol::{fault_code as fc, telemetry_flags};
+    let last = frames.iter().rev().find(|f| f.flags & telemetry_flags::FINAL != 0);
+    if let Some(f) = last.filter(|f| f.fault != fc::NONE) {
+        return Some(f);
+    }
+    frames.iter().find(|f| matches!(f.fault, fc::RESYNC_HOLD | fc::JOINT_GUARD | fc::CONTROL_LAW))
 }
 
 fn fault_name(code: u32) -> &'static str {

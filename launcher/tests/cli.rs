@@ -260,8 +260,18 @@ fn plot_and_export_read_the_telemetry_log() {
     assert_png(&replot.join("fig3_tracking_error.png"));
     // The summary drawn from the log equals the run's (without the run's ipc section).
     let mut original = read_summary(&out_dir.join(&name));
+    let with_ipc = original.clone();
     original.as_object_mut().unwrap().remove("ipc");
     assert_eq!(read_summary(&replot), original);
+    // Plotting into the run's own directory (the default) keeps its outputs
+    // unless --force; a second plot into `replot` needs --force too.
+    let out = rtarm(&["plot".as_ref(), log.as_os_str()]);
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains("already holds fig1_task_path.png") && stderr.contains("summary.json (a run's own outputs?): not overwritten"), "{stderr}");
+    assert_eq!(read_summary(&out_dir.join(&name)), with_ipc, "the run's summary (with its ipc block) is untouched");
+    let out = rtarm(&["plot".as_ref(), log.as_os_str(), "--out".as_ref(), replot.as_os_str(), "--force".as_ref()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
 
     let csv = tmp.path().join("t.csv");
     let out = rtarm(&["export".as_ref(), "--csv".as_ref(), log.as_os_str(), "-o".as_ref(), csv.as_os_str()]);
@@ -365,13 +375,15 @@ fn fault_at_the_first_tick_still_writes_summary_and_figures_and_exits_2() {
 }
 
 #[test]
-fn usage_error_exits_1_and_help_documents_the_exit_status() {
+fn usage_error_exits_64_and_help_documents_the_exit_status() {
     let out = rtarm(&["run".as_ref(), "--no-such-flag".as_ref()]);
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(64));
+    let out = rtarm(&["conformance".as_ref(), "--no-such-flag".as_ref()]);
+    assert_eq!(out.status.code(), Some(64));
     let help = rtarm(&["run".as_ref(), "--help".as_ref()]);
     assert_eq!(help.status.code(), Some(0));
     let help = text(&help.stdout);
-    assert!(help.contains("Exit status") && help.contains("2  at least one scenario ended early"), "{help}");
+    assert!(help.contains("Exit status") && help.contains("2  at least one scenario ended in a fault, a hold or a joint-guard trip") && help.contains("64  usage error"), "{help}");
 }
 
 #[test]

@@ -134,6 +134,11 @@ pub type PlantSimConfigError = ConfigFileError<PlantSimConfigInvalid>;
 pub enum PlantSimConfigInvalid {
     #[error("rate-hz = {value} is out of range: must lie in [10, 100000] Hz")]
     Rate { value: f64 },
+    #[error(
+        "watchdog.deadline-ms = {value} is out of range: must be at least 2 periods ({min_ms} ms at rate-hz = {rate_hz}); \
+         a shorter deadline applies the safe torque to nearly every command"
+    )]
+    WatchdogBelowPeriods { value: f64, min_ms: f64, rate_hz: f64 },
     #[error(transparent)]
     Plant(#[from] PlantError),
     #[error("plant.{section}.{source}")]
@@ -179,6 +184,10 @@ impl ConfigFile for PlantSimConfig {
         self.plant.integrator.validate()?;
         self.initial.validate()?;
         self.watchdog.validate()?;
+        let min_ms = 2.0 * 1e3 / self.rate_hz;
+        if !(self.watchdog.deadline_ms >= min_ms) {
+            return Err(PlantSimConfigInvalid::WatchdogBelowPeriods { value: self.watchdog.deadline_ms, min_ms, rate_hz: self.rate_hz });
+        }
         self.ipc.validate()?;
         self.timing.validate(rtarm_ipc::period_ns(self.rate_hz))?;
         self.run.validate()?;

@@ -10,7 +10,8 @@ use std::process::ExitCode;
 
 /// Exit status: 0 stopped normally (run.ticks reached, controller shutdown, signal);
 /// 1 bad config or IPC setup failure; 2 the run ended in a fault (controller lost,
-/// bad message, integration fault).
+/// bad message, integration fault, or the controller's last command said its run
+/// failed); 64 a usage error.
 #[derive(Parser, Debug)]
 #[command(name = "rtarm-plant-sim", version, about = "Simulated 3-joint arm (Eq. 68) serving the rtarm lockstep protocol")]
 struct Cli {
@@ -19,12 +20,16 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = participant::parse_args();
     participant::main::<PlantSimConfig>("rtarm-plant-sim", cli.args, |cfg| match serve(cfg) {
         Ok(report) => {
             tracing::info!(end = ?report.end, states = report.states, stale_commands = report.stale_commands, "plant stopped");
-            debug_assert!(matches!(report.end, ServeEnd::Completed | ServeEnd::ControllerShutdown | ServeEnd::Signal));
-            Exit::Success
+            match report.end {
+                ServeEnd::ControllerFault => {
+                    Exit::Fault("fault: the controller stopped after a fault, a hold or a joint-guard trip (see its log)".into())
+                }
+                ServeEnd::Completed | ServeEnd::ControllerShutdown | ServeEnd::Signal => Exit::Success,
+            }
         }
         Err(e @ (ServeError::Ipc(_) | ServeError::Plant(_) | ServeError::NoController { .. })) => Exit::Error(e.to_string()),
         Err(e) => Exit::Fault(format!("fault: {e}")),

@@ -19,6 +19,9 @@ pub enum ServeEnd {
     Completed,
     /// The controller sent its shutdown command.
     ControllerShutdown,
+    /// The controller sent its shutdown command flagged FAULT: its run ended in
+    /// a fault, a hold or a joint-guard trip (exit 2, like the controller's).
+    ControllerFault,
     /// SIGINT/SIGTERM.
     Signal,
 }
@@ -115,8 +118,8 @@ fn joint_state(instance_id: u32, session: u32, seq: u64, status: u32, s: &PlantS
 pub enum Decision {
     /// A foreign protocol version or instance: never obeyed, counted.
     BadHeader,
-    /// The controller's last command.
-    Shutdown,
+    /// The controller's last command; `fault`: flagged FAULT.
+    Shutdown { fault: bool },
     /// An answer to an older state (it arrived after the plant moved on).
     Stale,
     /// A control command while communication-lost is latched: ignored, counted.
@@ -150,7 +153,7 @@ impl Watchdog {
             return Decision::BadHeader;
         }
         if cmd.flags & command_flags::SHUTDOWN != 0 {
-            return Decision::Shutdown;
+            return Decision::Shutdown { fault: cmd.flags & command_flags::FAULT != 0 };
         }
         if cmd.state_seq != seq {
             return Decision::Stale;
@@ -359,7 +362,10 @@ impl Server<'_> {
             match self.io.cmd_in.recv_until(deadline, expected)? {
                 Received::Message(cmd) => match self.watchdog.on_command(&cmd, self.seq, self.instance_id) {
                     Decision::BadHeader => {}
-                    Decision::Shutdown => return Ok(Err((Ok(ServeEnd::ControllerShutdown), 0, true))),
+                    Decision::Shutdown { fault } => {
+                        let end = if fault { ServeEnd::ControllerFault } else { ServeEnd::ControllerShutdown };
+                        return Ok(Err((Ok(end), 0, true)));
+                    }
                     Decision::Stale => self.stale += 1,
                     Decision::IgnoredWhileLatched => self.last_cmd_ns = Some(clock::now_ns()),
                     Decision::Apply { tau } => {
@@ -416,13 +422,21 @@ impl Server<'_> {
         tracing::info!(counters = ?self.watchdog.counters, "plant watchdog and validation counters");
         let last_seq = self.seq + 1;
         self.publish(last_seq, state_status::SHUTDOWN | final_status)?;
+        let mut end = end;
         if !controller_done {
             let t = &self.cfg.timing;
+            // The controller's last command may say that its run failed (FAULT).
+            let failed = std::cell::Cell::new(false);
             let peer = self.io.cmd_in.wait_for_last(Duration::from_millis(t.peer_timeout_ms), |c| {
-                c.flags & command_flags::SHUTDOWN != 0 || c.state_seq == last_seq
+                let shutdown = c.flags & command_flags::SHUTDOWN != 0;
+                failed.set(shutdown && c.flags & command_flags::FAULT != 0);
+                shutdown || c.state_seq == last_seq
             })?;
             if peer == rtarm_ipc::PeerEnd::Timeout {
                 tracing::warn!(timeout_ms = t.peer_timeout_ms, "the controller neither acknowledged the plant's shutdown nor left");
+            }
+            if failed.get() && matches!(end, Ok(ServeEnd::Completed)) {
+                end = Ok(ServeEnd::ControllerFault);
             }
         }
         let end = end?;
@@ -463,7 +477,9 @@ mod tests {
         assert_eq!(w.on_command(&cmd(4, command_mode::CONTROL, [1.0; 3]), 5, ID), Decision::Stale);
         let mut last = cmd(9, command_mode::SAFE, [0.0; 3]);
         last.flags = command_flags::SHUTDOWN;
-        assert_eq!(w.on_command(&last, 5, ID), Decision::Shutdown, "the last command counts whatever state it answers");
+        assert_eq!(w.on_command(&last, 5, ID), Decision::Shutdown { fault: false }, "the last command counts whatever state it answers");
+        last.flags = command_flags::SHUTDOWN | command_flags::FAULT;
+        assert_eq!(w.on_command(&last, 5, ID), Decision::Shutdown { fault: true }, "a failed controller run fails the plant's");
     }
 
     #[test]

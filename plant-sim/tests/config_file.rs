@@ -70,7 +70,8 @@ fn rate_of_wrong_type_is_refused() {
 
 #[test]
 fn rate_just_inside_its_bounds_is_accepted() {
-    assert_eq!(case().replace(RATE, "rate-hz = 10.0\n").accepted_plant().rate_hz, 10.0);
+    // At 10 Hz the watchdog deadline must be at least two periods (200 ms).
+    assert_eq!(case().replace(RATE, "rate-hz = 10.0\n").append("[watchdog]\ndeadline-ms = 200.0").accepted_plant().rate_hz, 10.0);
     // 100 kHz: a 10 us period, so the spin margin must fit in it.
     let cfg = case().replace(RATE, "rate-hz = 100000.0\n").set("[timing]", "spin-margin-us", "10").accepted_plant();
     assert_eq!(cfg.rate_hz, 100_000.0);
@@ -140,8 +141,23 @@ fn watchdog_values_just_inside_their_bounds_are_accepted() {
     let cfg = watchdog("deadline-ms = 60000.0\nlatch-after-misses = 1\nsafe-torque = \"zero\"\nbraking-kd-nms = [0.0, 1e4, 0.0]").accepted_plant();
     assert_eq!(cfg.watchdog.deadline_ms, 60_000.0);
     assert_eq!(cfg.watchdog.latch_after_misses, 1);
-    let cfg = watchdog("deadline-ms = 1e-6\nlatch-after-misses = 1000000").accepted_plant();
+    // Two periods at the example's 1 kHz.
+    let cfg = watchdog("deadline-ms = 2.0\nlatch-after-misses = 1000000").accepted_plant();
     assert_eq!(cfg.watchdog.latch_after_misses, 1_000_000);
+}
+
+#[test]
+fn watchdog_deadline_below_two_periods_is_refused() {
+    // 0.0001 ms: almost every command would be late and the run nearly all safe torque.
+    for v in ["0.0001", "1.999"] {
+        watchdog(&format!("deadline-ms = {v}")).rejects(&format!(
+            "watchdog.deadline-ms = {v} is out of range: must be at least 2 periods (2 ms at rate-hz = 1000); \
+             a shorter deadline applies the safe torque to nearly every command"
+        ));
+    }
+    case().replace(RATE, "rate-hz = 10.0\n").rejects_starting(
+        "watchdog.deadline-ms = 20 is out of range: must be at least 2 periods (200 ms at rate-hz = 10)",
+    );
 }
 
 // ---- [initial] ----------------------------------------------------------------------------------

@@ -132,6 +132,12 @@
  */
 #define RTARM_COMMAND_FLAGS_SHUTDOWN (1 << 0)
 
+/**
+ * With SHUTDOWN: the controller stops because of a fault, a hold or a
+ * joint-guard trip (the plant's run ends in a fault too, exit 2).
+ */
+#define RTARM_COMMAND_FLAGS_FAULT (1 << 1)
+
 /*
  * rtarm_protocol::telemetry_flags
  *
@@ -219,6 +225,21 @@
  * The joint-limit hard guard tripped.
  */
 #define RTARM_FAULT_CODE_JOINT_GUARD 8
+
+/**
+ * The plant answered consecutive control commands with SAFE_TORQUE while the controller was controlling.
+ */
+#define RTARM_FAULT_CODE_SAFE_TORQUE_STREAM 9
+
+/**
+ * A re-sync could not resume the path (or on-resync = hold): the controller holds the arm.
+ */
+#define RTARM_FAULT_CODE_RESYNC_HOLD 10
+
+/**
+ * The plant's state times advance by another period than the controller's rate-hz.
+ */
+#define RTARM_FAULT_CODE_RATE_MISMATCH 11
 
 /*
  * rtarm_protocol::service_suffix

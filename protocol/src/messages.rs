@@ -88,6 +88,9 @@ pub mod command_mode {
 pub mod command_flags {
     /// This is the controller's last command: it is shutting down.
     pub const SHUTDOWN: u32 = 1 << 0;
+    /// With SHUTDOWN: the controller stops because of a fault, a hold or a
+    /// joint-guard trip (the plant's run ends in a fault too, exit 2).
+    pub const FAULT: u32 = 1 << 1;
 }
 
 /// Joint torque command, published by the controller in answer to one state.
@@ -263,6 +266,24 @@ faults! {
         description: "joint guard",
         doc: "The joint-limit hard guard tripped.",
     }
+    SafeTorqueStream = 9 {
+        constant: SAFE_TORQUE_STREAM,
+        name: "plant not applying commands",
+        description: "plant applying its safe torque to consecutive control commands",
+        doc: "The plant answered consecutive control commands with SAFE_TORQUE while the controller was controlling.",
+    }
+    ResyncHold = 10 {
+        constant: RESYNC_HOLD,
+        name: "re-sync refused: holding the arm",
+        description: "re-sync refused, holding the arm",
+        doc: "A re-sync could not resume the path (or on-resync = hold): the controller holds the arm.",
+    }
+    RateMismatch = 11 {
+        constant: RATE_MISMATCH,
+        name: "plant period differs from the controller's",
+        description: "plant period differs from the controller's",
+        doc: "The plant's state times advance by another period than the controller's rate-hz.",
+    }
 }
 
 /// Values of [`Telemetry::fault`] (0 = none).
@@ -375,7 +396,7 @@ mod tests {
         for f in Fault::ALL {
             assert_eq!(Fault::from_code(f.code()), Some(f));
         }
-        assert_eq!(Fault::from_code(9), None);
+        assert_eq!(Fault::from_code(Fault::ALL.len() as u32), None);
         assert_eq!(Fault::from_code(u32::MAX), None);
     }
 

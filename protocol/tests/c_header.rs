@@ -161,7 +161,7 @@ fn constants() -> Vec<Constant> {
         state_status::SAFE_TORQUE, state_status::COMM_LOST, state_status::PLANT_FAULT,
         state_status::SHUTDOWN,
         command_mode::CONTROL, command_mode::SAFE, command_mode::RESET,
-        command_flags::SHUTDOWN,
+        command_flags::SHUTDOWN, command_flags::FAULT,
         telemetry_flags::PROJECTION_ACTIVE, telemetry_flags::DEADLINE_MISSED,
         telemetry_flags::SAFE_COMMAND, telemetry_flags::FINAL, telemetry_flags::HOLDING,
         telemetry_flags::RESYNC,

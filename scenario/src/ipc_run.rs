@@ -199,8 +199,17 @@ fn stop(child: &mut Child, grace: Duration) -> anyhow::Result<ExitStatus> {
     Ok(child.wait()?)
 }
 
-/// Runs a scenario as two processes and records its telemetry.
+/// Runs a scenario as two processes and records its telemetry. The scenario
+/// must configure every limit of `[safety]` (saturation, rate limit, joint
+/// guard): no config the launcher writes runs the arm without them.
 pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
+    if let Err(field) = s.safety.is_complete() {
+        bail!(
+            "scenario {}: {field} is not configured: every run has torque saturation (safety.torque-max-nm), a torque-rate \
+             limit (safety.torque-rate-max-nm-s) and the joint guard ([safety.joint-guard]); deploy/scenarios/ has examples",
+            s.name
+        );
+    }
     let instance: Instance = o.ipc.validate()?;
     std::fs::create_dir_all(&o.work_dir).with_context(|| format!("cannot create {}", o.work_dir.display()))?;
     let dcfg = daemon_config(s, o);

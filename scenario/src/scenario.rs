@@ -11,6 +11,10 @@ use std::path::Path;
 pub enum ScenarioError {
     #[error("cannot read scenario file {path}: {source}")]
     Io { path: String, source: std::io::Error },
+    #[error("scenario file {path} is not a regular file ({kind}): a scenario must be a regular file")]
+    NotRegular { path: String, kind: &'static str },
+    #[error("scenario file {path} is {len} bytes long: a scenario file must be at most {max} bytes")]
+    TooLarge { path: String, len: u64, max: u64 },
     #[error("scenario file {path} is malformed: {source}")]
     Parse { path: String, source: toml::de::Error },
     #[error("scenario {name}: {field} = {value} is out of range: {bound}")]
@@ -47,9 +51,14 @@ pub struct Scenario {
 
 impl Scenario {
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Io { path: path.display().to_string(), source })?;
-        Self::parse(&text, &path.display().to_string())
+        use rtarm_ipc::config_file::{read_config_text, ReadError, MAX_CONFIG_BYTES};
+        let p = path.display().to_string();
+        let text = read_config_text(path).map_err(|e| match e {
+            ReadError::Io(source) => ScenarioError::Io { path: p.clone(), source },
+            ReadError::NotRegular(kind) => ScenarioError::NotRegular { path: p.clone(), kind },
+            ReadError::TooLarge(len) => ScenarioError::TooLarge { path: p.clone(), len, max: MAX_CONFIG_BYTES },
+        })?;
+        Self::parse(&text, &p)
     }
 
     pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {

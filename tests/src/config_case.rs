@@ -304,10 +304,20 @@ impl Case {
     /// daemon's `controller.rate-hz`, the plant's top-level `rate-hz` (both
     /// 1000.0 in the examples).
     #[track_caller]
+    /// Sets the rate; for the plant also a watchdog deadline of two periods
+    /// (the least it accepts) when the default 20 ms is below that.
     pub fn rate_hz(self, value: &str) -> Case {
         match self.bin {
             Binary::Daemon => self.set("[controller]", "rate-hz", value),
-            Binary::PlantSim => self.replace("rate-hz = 1000.0\n", &format!("rate-hz = {value}\n")),
+            Binary::PlantSim => {
+                let c = self.replace("rate-hz = 1000.0\n", &format!("rate-hz = {value}\n"));
+                let two_periods_ms = 2e3 / value.parse::<f64>().expect("a numeric rate");
+                if two_periods_ms > 20.0 {
+                    c.append(&format!("[watchdog]\ndeadline-ms = {two_periods_ms:?}\n"))
+                } else {
+                    c
+                }
+            }
         }
     }
 

@@ -136,9 +136,8 @@ pub fn spawn_wrapped(d: &Domain, wrapper: &[&str], bin: &Path, name: &str, confi
         }
         None => std::process::Command::new(bin),
     };
+    cmd.arg("--config").arg(&cfg_path).args(test_hook_flag(&cfg_path));
     let child = cmd
-        .arg("--config")
-        .arg(&cfg_path)
         .env("RUST_LOG", "info")
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())
@@ -146,6 +145,17 @@ pub fn spawn_wrapped(d: &Domain, wrapper: &[&str], bin: &Path, name: &str, confi
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {}: {e}", bin.display()));
     Proc { child, log }
+}
+
+/// `--allow-test-hooks` when the config file at `path` sets a `[test-hooks]`
+/// late tick (the daemon refuses such a config without the flag).
+pub fn test_hook_flag(path: &Path) -> Vec<&'static str> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    if text.contains("late-tick") {
+        vec!["--allow-test-hooks"]
+    } else {
+        Vec::new()
+    }
 }
 
 /// Options of a two-process run of `pacing` in this domain, with the default

@@ -474,3 +474,71 @@ fn realtime_values_just_inside_their_bounds_are_accepted() {
         assert_eq!(Case::new(bin).set(RT, "prefault-stack-kib", "8192").accepted().realtime().prefault_stack_kib, 8192, "{bin}");
     }
 }
+
+// ---- inputs that could hang or mislead (issue 12) ---------------------------------------------
+
+/// Runs `bin` with `args`; returns (exit code, stderr).
+fn run_bin(bin: Binary, args: &[&std::ffi::OsStr]) -> (Option<i32>, String) {
+    let out = std::process::Command::new(bin.path()).args(args).env_remove("RUST_LOG").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "{bin}: {stderr}");
+    (out.status.code(), stderr)
+}
+
+#[test]
+fn a_config_that_is_not_a_regular_file_is_refused_by_name_without_blocking() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("config.fifo");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success(), "mkfifo runs");
+    for bin in Binary::ALL {
+        let kind = bin.config_kind();
+        for (path, what) in [(std::path::Path::new("/dev/zero"), "a character device"), (fifo.as_path(), "a FIFO"), (dir.path(), "a directory")] {
+            let (code, stderr) = run_bin(bin, &["--config".as_ref(), path.as_os_str()]);
+            assert_eq!(code, Some(1), "{bin} {}: {stderr}", path.display());
+            let want = format!("{bin}: error: {kind} {} is not a regular file ({what}): a config must be a regular file", path.display());
+            assert!(stderr.contains(&want), "{bin}: expected {want:?} in:\n{stderr}");
+        }
+    }
+}
+
+#[test]
+fn a_config_above_one_mebibyte_is_refused_naming_the_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.toml");
+    std::fs::write(&big, format!("# {}\n", "x".repeat(1 << 20))).unwrap();
+    for bin in Binary::ALL {
+        let (code, stderr) = run_bin(bin, &["--config".as_ref(), big.as_os_str()]);
+        assert_eq!(code, Some(1), "{bin}: {stderr}");
+        let want = format!(
+            "{bin}: error: {} {} is 1048579 bytes long: a config file must be at most 1048576 bytes",
+            bin.config_kind(),
+            big.display()
+        );
+        assert!(stderr.contains(&want), "{bin}: expected {want:?} in:\n{stderr}");
+    }
+}
+
+#[test]
+fn a_usage_error_exits_64_not_the_fault_status() {
+    for bin in Binary::ALL {
+        let (code, stderr) = run_bin(bin, &["--no-such-flag".as_ref()]);
+        assert_eq!(code, Some(64), "{bin}: {stderr}");
+        assert!(stderr.contains("unexpected argument '--no-such-flag'"), "{bin}: {stderr}");
+        let (code, _) = run_bin(bin, &["--help".as_ref()]);
+        assert_eq!(code, Some(0), "{bin} --help");
+    }
+}
+
+#[test]
+fn test_hooks_need_the_explicit_flag() {
+    let case = Case::new(Binary::Daemon).append("[test-hooks]\nlate-tick = 5\nlate-by-us = 1000\n");
+    let path = case.write();
+    let (code, stderr) = run_bin(Binary::Daemon, &["--config".as_ref(), path.as_os_str()]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains(
+            "rtarm-daemon: error: the config sets [test-hooks] (tick Some(5) made 1000 us late): a test aid; pass --allow-test-hooks to run it"
+        ),
+        "{stderr}"
+    );
+}

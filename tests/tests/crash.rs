@@ -56,11 +56,16 @@ fn kill_9_of_the_plant_is_detected_held_and_recovered_ten_times() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let d = Domain::new("crash_plant");
     let o = ipc_options(&d, Pacing::Timer);
-    // The desired path is re-anchored at the current position on every re-sync;
-    // at the paper's speeds it can leave the workspace from some of the places
-    // the crashes leave the arm, so the path is slowed down (same work per tick).
+    // Each restarted plant puts the arm back at its initial pose, and the law
+    // resumes the path at the run's time from there (rtarm_control::resync). The
+    // path is slowed down (same work per tick) so it stays near that pose, and the
+    // pose is inside the joint limits rather than on them (the paper's start):
+    // re-entering the path from the paper's start 10 times would test the
+    // sub-task's edge, not the recovery (tests/tests/resync.rs resumes the paper
+    // path itself at full speed).
     let mut s = paper_scenario(None);
     s.controller.trajectory.speed_m_s = [0.001, 0.001];
+    s.initial.theta_rad = [1.0, 1.0, 2.0];
     let mut dc = daemon_config(&s, &o);
     dc.run.ticks = None;
     dc.timing.peer_timeout_ms = 50;
@@ -128,9 +133,9 @@ fn kill_9_of_the_daemon_is_caught_by_the_plant_watchdog_and_a_new_daemon_resets_
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let d = Domain::new("crash_daemon");
     let o = ipc_options(&d, Pacing::Timer);
-    // The desired path is re-anchored at the current position on every re-sync;
-    // at the paper's speeds it can leave the workspace from some of the places
-    // the crashes leave the arm, so the path is slowed down (same work per tick).
+    // The path is slowed down (same work per tick), as in the plant test; a
+    // restarted daemon resumes it from its checkpoint (tests/tests/resync.rs
+    // does so on the paper path at full speed).
     let mut s = paper_scenario(None);
     s.controller.trajectory.speed_m_s = [0.001, 0.001];
     let mut dc = daemon_config(&s, &o);

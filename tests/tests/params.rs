@@ -4,7 +4,7 @@
 //! telemetry message records the gains in effect and the revision.
 
 use rtarm_daemon::params::{gains_array, ParamClient};
-use rtarm_control::{Controller, Gains};
+use rtarm_control::{Gains, Tick};
 use rtarm_ipc::Pacing;
 use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::{gain, param_status, Instance, ParamResponse};
@@ -96,13 +96,13 @@ fn live_gain_change_takes_effect_on_the_named_tick_and_out_of_bound_changes_are_
     assert_eq!((g[1].from_seq, g[1].revision, g[1].gains), (from as u64, 1, want));
 
     // And the torques are the control law's with the gains switched at `from`:
-    // replaying the recorded states through a fresh controller reproduces
-    // every published torque bit for bit.
-    let mut c = Controller::new(s.controller).unwrap();
+    // replaying the recorded states through a fresh tick (the law and the
+    // scenario's [safety] shaping) reproduces every published torque bit for bit.
+    let mut c = Tick::new(s.controller, &dc.safety).unwrap();
     let period = s.controller.period_s();
     for (k, f) in r.frames.iter().enumerate() {
         if k == from {
-            c.set_gains(want);
+            c.controller_mut().set_gains(want);
         }
         let st = rtarm_control::ArmState {
             theta: f.theta.into(),

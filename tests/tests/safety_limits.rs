@@ -7,7 +7,9 @@ use rtarm_scenario::ipc_run::{daemon_config, plant_config};
 use rtarm_protocol::fault_code;
 use rtarm_system_tests::{ipc_options, paper_scenario, record_run, Domain};
 
-fn run(name: &str, edit: impl FnOnce(&mut rtarm_control::safety::SafetyConfig)) -> Vec<rtarm_protocol::Telemetry> {
+/// A 2 s paper run with the scenario's `[safety]` edited; the exit codes of
+/// both processes are returned with the frames.
+fn run_with(name: &str, edit: impl FnOnce(&mut rtarm_control::safety::SafetyConfig)) -> rtarm_system_tests::Recorded {
     let d = Domain::new(name);
     let o = ipc_options(&d, Pacing::Fast);
     let s = paper_scenario(Some(1.999));
@@ -15,8 +17,13 @@ fn run(name: &str, edit: impl FnOnce(&mut rtarm_control::safety::SafetyConfig)) 
     edit(&mut dc.safety);
     let pc = plant_config(&s, &o);
     let r = record_run(&d, &dc, &pc, &[]);
-    assert!(r.daemon.success() && r.plant.success(), "daemon {}:\n{}", r.daemon, r.daemon_log);
     assert_eq!(r.frames.len(), 2000);
+    r
+}
+
+fn run(name: &str, edit: impl FnOnce(&mut rtarm_control::safety::SafetyConfig)) -> Vec<rtarm_protocol::Telemetry> {
+    let r = run_with(name, edit);
+    assert!(r.daemon.success() && r.plant.success(), "daemon {}:\n{}", r.daemon, r.daemon_log);
     r.frames
 }
 
@@ -37,10 +44,16 @@ fn saturation_bounds_every_published_torque_and_is_flagged_when_active() {
 #[test]
 fn joint_guard_trips_at_the_limit_and_the_torque_ramps_to_zero_under_the_rate_limit() {
     // theta2 passes 0.7 rad at about 0.9 s in the paper scenario.
-    let frames = run("joint_guard", |c| {
+    let r = run_with("joint_guard", |c| {
         c.joint_guard = Some(JointGuardConfig { min_rad: [0.45, 0.45, 0.05], max_rad: [2.05, 0.7, 6.05], velocity_margin_s: 0.0 });
         c.torque_rate_max_nm_s = Some([2000.0; 3]);
     });
+    // A run after a guard trip is a failed run: both processes say so (exit 2).
+    assert_eq!(r.daemon.code(), Some(2), "daemon:\n{}", r.daemon_log);
+    assert!(r.daemon_log.contains("rtarm-daemon: the joint-limit guard tripped: joint 1 at 0.70"), "{}", r.daemon_log);
+    assert_eq!(r.plant.code(), Some(2), "plant:\n{}", r.plant_log);
+    assert!(r.plant_log.contains("the controller stopped after a fault, a hold or a joint-guard trip"), "{}", r.plant_log);
+    let frames = r.frames;
     let trip = frames.iter().position(|f| f.fault == fault_code::JOINT_GUARD).expect("the guard tripped");
     assert!(frames[trip].theta[1] > 0.7, "tripped at theta2 = {}", frames[trip].theta[1]);
     assert!(frames[..trip].iter().all(|f| f.theta[1] <= 0.7 && f.shaping_flags & shaping_flags::GUARD_TRIPPED == 0));

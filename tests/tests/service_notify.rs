@@ -106,7 +106,7 @@ fn spawn_env(d: &Domain, bin: &Path, name: &str, config: &impl serde::Serialize,
     std::fs::write(&cfg_path, toml::to_string(config).expect("config serialises")).unwrap();
     let log = d.work.path().join(format!("{name}.log"));
     let mut cmd = std::process::Command::new(bin);
-    cmd.arg("--config").arg(&cfg_path).env("RUST_LOG", "info").env_remove("NOTIFY_SOCKET").env_remove("WATCHDOG_USEC");
+    cmd.arg("--config").arg(&cfg_path).args(rtarm_system_tests::test_hook_flag(&cfg_path)).env("RUST_LOG", "info").env_remove("NOTIFY_SOCKET").env_remove("WATCHDOG_USEC");
     for (k, v) in env {
         cmd.env(k, v);
     }
