@@ -163,7 +163,7 @@ const BLEND_SAMPLES: usize = 64;
 /// Samples of the path ahead for the workspace check.
 const PATH_SAMPLES: usize = 256;
 /// Inverse-kinematics iterations per sample (warm-started from the previous one).
-const IK_ITERATIONS: usize = 16;
+const IK_ITERATIONS: usize = 8;
 /// A sample counts as reached within this distance, m.
 const IK_TOLERANCE_M: f64 = 1e-5;
 

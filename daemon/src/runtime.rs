@@ -520,16 +520,19 @@ impl Daemon<'_> {
 
         self.publish_tick(state, &out, t_s, resync, scheduled, woke_ns, arrival_ns, cmd_ns, allocs)?;
 
-        // Events of this tick, logged once its command and telemetry are out.
+        // Events of this tick: a re-sync goes to the reporter thread (logged with the
+        // next statistics line: a log line here would allocate in the re-sync tick).
         if resync {
-            let (session, n) = (state.session, self.sup.resyncs());
-            match (refused, self.tick.controller().blend()) {
-                (Some(r), _) => tracing::error!(session, seq, t_s, resyncs = n, "re-sync refused, holding the arm: {r}"),
-                (None, _) if self.arm_hold.is_some() => tracing::warn!(session, seq, t_s, resyncs = n, "re-synchronised; still holding the arm"),
-                (None, Some(b)) => tracing::info!(session, seq, t_s, resyncs = n, transition_s = b.duration_s(),
-                    "re-synchronised with the plant: resuming the path"),
-                (None, None) => tracing::info!(session, seq, t_s, resyncs = n, "re-synchronised with the plant"),
-            }
+            let transition_s = self.tick.controller().blend().map(|b| b.duration_s());
+            self.window.resync = Some(crate::stats::ResyncEvent {
+                session: state.session,
+                seq,
+                t_s,
+                resyncs: self.sup.resyncs(),
+                transition_s,
+                refused,
+                holding: refused.is_none() && self.arm_hold.is_some(),
+            });
         }
         if let (true, Some(trip)) = (guard_first, out.guard) {
             tracing::error!(joint = trip.joint, theta = trip.theta, bound = trip.bound, "joint-limit guard tripped: torque ramps to zero");

@@ -22,12 +22,30 @@ pub struct Window {
     pub compute_ns: Histogram<u64>,
     /// Command published to next state published by the plant, ns.
     pub round_trip_ns: Histogram<u64>,
+    /// The last re-sync of this window, logged by the reporter thread (a log
+    /// line in the loop would allocate in the re-sync tick).
+    pub resync: Option<ResyncEvent>,
+}
+
+/// A re-sync, as the reporter thread logs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResyncEvent {
+    pub session: u32,
+    pub seq: u64,
+    pub t_s: f64,
+    pub resyncs: u32,
+    /// Resumed: the transition's length, s.
+    pub transition_s: Option<f64>,
+    /// Refused: why (the arm is held).
+    pub refused: Option<rtarm_control::ResyncRefusal>,
+    /// Already holding the arm from an earlier refusal.
+    pub holding: bool,
 }
 
 impl Window {
     pub fn new() -> Self {
         let h = || Histogram::new_with_bounds(1, MAX_NS, 3).expect("static histogram bounds are valid");
-        Self { ticks: 0, deadline_misses: 0, total_ticks: 0, total_misses: 0, wake_ns: h(), compute_ns: h(), round_trip_ns: h() }
+        Self { ticks: 0, deadline_misses: 0, total_ticks: 0, total_misses: 0, wake_ns: h(), compute_ns: h(), round_trip_ns: h(), resync: None }
     }
 
     fn clear(&mut self) {
@@ -36,6 +54,7 @@ impl Window {
         self.wake_ns.reset();
         self.compute_ns.reset();
         self.round_trip_ns.reset();
+        self.resync = None;
     }
 
     /// Records one tick. Allocation-free: the histograms are sized at creation.
@@ -74,7 +93,22 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1000.0
 }
 
+fn log_resync(e: &ResyncEvent) {
+    let ResyncEvent { session, seq, t_s, resyncs, .. } = *e;
+    match (e.refused, e.transition_s) {
+        (Some(r), _) => tracing::error!(session, seq, t_s, resyncs, "re-sync refused, holding the arm: {r}"),
+        _ if e.holding => tracing::warn!(session, seq, t_s, resyncs, "re-synchronised; still holding the arm"),
+        (None, Some(transition_s)) => {
+            tracing::info!(session, seq, t_s, resyncs, transition_s, "re-synchronised with the plant: resuming the path")
+        }
+        (None, None) => tracing::info!(session, seq, t_s, resyncs, "re-synchronised with the plant"),
+    }
+}
+
 fn line(w: &Window) {
+    if let Some(e) = &w.resync {
+        log_resync(e);
+    }
     let q = |h: &Histogram<u64>, p: f64| if h.is_empty() { 0.0 } else { us(h.value_at_quantile(p)) };
     tracing::info!(
         target: "rtarm::stats",

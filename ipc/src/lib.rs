@@ -12,6 +12,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod config_file;
+pub mod instance_lock;
 pub mod logging;
 pub mod notify;
 pub mod participant;
@@ -21,4 +22,4 @@ pub mod shutdown;
 
 pub use config::{period_ns, IpcConfig, IpcConfigError, OverrunPolicy, Pacing, RunLimits, TimingConfig, WakeStrategy};
 pub use rt::{RealtimeConfig, RtReport, SchedPolicy};
-pub use ports::{cleanup_domain, domain_files, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};
+pub use ports::{cleanup_domain, domain_files, iceoryx2_config, open_node, Inbox, IpcError, Node, Outbox, PeerEnd, PubSubSettings, Received};

@@ -83,6 +83,11 @@ pub fn main<C: ParticipantConfig>(name: &str, args: Args, run: impl FnOnce(&C) -
     if let Err(e) = cfg.run_limits_mut().validate() {
         return fail(e.to_string());
     }
+    // One process per role and instance (crate::instance_lock), before any service is touched.
+    let lock = match crate::instance_lock::acquire(cfg.ipc(), name) {
+        Ok(l) => l,
+        Err(e) => return fail(e.to_string()),
+    };
     if let Err(e) = crate::shutdown::install() {
         return fail(format!("cannot install the signal handler: {e}"));
     }
@@ -94,6 +99,7 @@ pub fn main<C: ParticipantConfig>(name: &str, args: Args, run: impl FnOnce(&C) -
     };
     let exit = run(&cfg);
     notifier.finish();
+    drop(lock);
     // Best effort: if this was the last node of the domain, leave nothing behind.
     let _ = crate::cleanup_domain(cfg.ipc());
     match exit {

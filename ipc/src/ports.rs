@@ -516,6 +516,8 @@ pub fn cleanup_domain(cfg: &IpcConfig) -> Result<bool, IpcError> {
     for view in dead {
         let _ = view.try_remove_stale_resources();
     }
+    // The instance lock files of processes that are gone (crate::instance_lock).
+    crate::instance_lock::remove_stale(std::path::Path::new(&config.global.root_path().to_string()));
     if alive > 0 {
         return Ok(false);
     }

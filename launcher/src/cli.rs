@@ -427,7 +427,7 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
     let run = run_ipc(s, opts).with_context(|| format!("scenario {}: two-process run failed", s.name))?;
     let contents = telemetry_log::read_log(&run.log_path)?;
     anyhow::ensure!(
-        contents.frames.len() == run.frames.len() && contents.truncation.is_none(),
+        contents.frames.len() == run.frames.len() && contents.is_intact(),
         "telemetry log {} holds {} messages but the recorder received {}",
         run.log_path.display(),
         contents.frames.len(),

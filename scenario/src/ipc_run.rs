@@ -211,6 +211,14 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
         );
     }
     let instance: Instance = o.ipc.validate()?;
+    // One run per instance: held for the whole run, and the controller's and the
+    // plant's locks probed, so a second run fails here naming the PID, before it
+    // starts a process or records another run's telemetry (rtarm_ipc::instance_lock).
+    use rtarm_ipc::instance_lock;
+    let _run_lock = instance_lock::acquire(&o.ipc, "rtarm-run")?;
+    for role in ["rtarm-daemon", "rtarm-plant-sim"] {
+        drop(instance_lock::acquire(&o.ipc, role)?);
+    }
     std::fs::create_dir_all(&o.work_dir).with_context(|| format!("cannot create {}", o.work_dir.display()))?;
     let dcfg = daemon_config(s, o);
     let pcfg = plant_config(s, o);

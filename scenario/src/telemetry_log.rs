@@ -38,13 +38,18 @@
 //!
 //! # Reading
 //!
-//! A recorder that is killed leaves a partial last frame, so [`read_log`] stops at
-//! the first frame that is incomplete or corrupt — length or CRC field cut short,
-//! payload cut short, length above [`MAX_FRAME_LEN`], CRC mismatch, payload that
-//! does not decode — and returns every frame before it together with a
-//! [`Truncation`] (and one `tracing` warning). Only a file that is not a usable log
-//! at all is an error ([`LogError`]): unreadable, bad magic, unsupported
-//! log-format version, protocol-version mismatch, missing or corrupt metadata frame.
+//! A recorder that is killed leaves a partial last frame, and a disk can flip a
+//! byte anywhere. [`read_log`] reads frames in order; at a frame that is
+//! incomplete or corrupt — length or CRC field cut short, payload cut short,
+//! length above [`MAX_FRAME_LEN`], CRC mismatch, payload that does not decode —
+//! it **resynchronises**: it searches the following bytes for the next offset at
+//! which a complete telemetry frame (length at most [`MAX_RESYNC_LEN`], matching
+//! CRC, exact decode) begins, skips to it and goes on, so one damaged frame costs
+//! that frame, not the rest of the file. Each skipped stretch is a [`Skip`]; a
+//! damaged tail with no valid frame after it is the [`Truncation`]; both are
+//! logged once (`tracing` warnings). Only a file that is not a usable log at all
+//! is an error ([`LogError`]): unreadable, bad magic, unsupported log-format
+//! version, protocol-version mismatch, missing or corrupt metadata frame.
 
 use rtarm_protocol::Telemetry;
 use serde::de::DeserializeOwned;
@@ -114,14 +119,39 @@ pub struct Truncation {
     pub reason: String,
 }
 
+/// A damaged stretch in the middle of a log that [`read_log`] skipped.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Skip {
+    /// File offset of the first byte skipped (the start of the damaged frame).
+    pub at: u64,
+    /// Bytes skipped up to the next valid frame.
+    pub bytes: u64,
+    /// What was wrong with the damaged frame.
+    pub reason: String,
+}
+
+/// Longest payload a resynchronisation accepts as a telemetry frame, bytes (an
+/// encoded [`Telemetry`] is shorter than the struct; this also bounds the work
+/// of the search at each offset).
+pub const MAX_RESYNC_LEN: u32 = 2 * std::mem::size_of::<Telemetry>() as u32;
+
 /// Everything [`read_log`] recovered from a log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogContents {
     pub meta: LogMeta,
-    /// The telemetry frames, in file order.
+    /// The telemetry frames, in file order (those of skipped stretches left out).
     pub frames: Vec<Telemetry>,
+    /// Damaged stretches skipped in the middle of the file; empty for an intact log.
+    pub skipped: Vec<Skip>,
     /// `None` when the file ended exactly after a valid frame.
     pub truncation: Option<Truncation>,
+}
+
+impl LogContents {
+    /// Whether every byte of the file was used (no skip, no truncation).
+    pub fn is_intact(&self) -> bool {
+        self.skipped.is_empty() && self.truncation.is_none()
+    }
 }
 
 /// The 16-byte file header of a log written by this build.
@@ -293,12 +323,16 @@ struct FrameReader<R> {
     /// Bytes up to the end of the last valid frame.
     valid_bytes: u64,
     payload: Vec<u8>,
+    /// The raw bytes (header and payload) of the last frame read.
+    last_raw: Vec<u8>,
 }
 
 impl<R: Read> FrameReader<R> {
     fn next<T: DeserializeOwned>(&mut self, what: &'static str) -> io::Result<Next<T>> {
         let mut head = [0u8; FRAME_HEADER_LEN];
         let have = read_full(&mut self.inner, &mut head)?;
+        self.last_raw.clear();
+        self.last_raw.extend_from_slice(&head[..have]);
         let bad = |fault, consumed: usize| Ok(Next::Bad { fault, consumed: consumed as u64 });
         match have {
             0 => return Ok(Next::End),
@@ -313,6 +347,7 @@ impl<R: Read> FrameReader<R> {
         }
         self.payload.resize(len as usize, 0);
         let got = read_full(&mut self.inner, &mut self.payload)?;
+        self.last_raw.extend_from_slice(&self.payload[..got]);
         if got < len as usize {
             return bad(FrameFault::ShortPayload { len, have: got }, FRAME_HEADER_LEN + got);
         }
@@ -361,7 +396,7 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
         });
     }
 
-    let mut reader = FrameReader { inner, valid_bytes: FILE_HEADER_LEN as u64, payload: Vec::with_capacity(512) };
+    let mut reader = FrameReader { inner, valid_bytes: FILE_HEADER_LEN as u64, payload: Vec::with_capacity(512), last_raw: Vec::with_capacity(512) };
     let meta: LogMeta = match reader.next("LogMeta").map_err(read_err)? {
         Next::Frame(m) => m,
         Next::End => return Err(LogError::BadMeta { path: p(), reason: "the file ends after the file header".into() }),
@@ -369,32 +404,81 @@ pub fn read_log(path: &Path) -> Result<LogContents, LogError> {
     };
 
     let mut frames = Vec::new();
-    let truncation = loop {
+    let (fault, consumed) = loop {
         match reader.next::<Telemetry>("Telemetry").map_err(read_err)? {
             Next::Frame(t) => frames.push(t),
-            Next::End => break None,
-            Next::Bad { fault, consumed } => {
-                let rest = io::copy(&mut reader.inner, &mut io::sink()).map_err(read_err)?;
-                let t = Truncation {
-                    valid_bytes: reader.valid_bytes,
-                    dropped_bytes: consumed + rest,
-                    reason: fault.to_string(),
-                };
-                tracing::warn!(
-                    "telemetry log {} is damaged at frame {} (frame 0 is the metadata): {}; \
-                     kept {} telemetry frames ({} bytes), dropped {} bytes",
-                    path.display(),
-                    frames.len() + 1,
-                    t.reason,
-                    frames.len(),
-                    t.valid_bytes,
-                    t.dropped_bytes
-                );
-                break Some(t);
-            }
+            Next::End => return Ok(LogContents { meta, frames, skipped: Vec::new(), truncation: None }),
+            Next::Bad { fault, consumed } => break (fault, consumed),
         }
     };
-    Ok(LogContents { meta, frames, truncation })
+    // A damaged frame: the rest of the file in memory, from the damaged frame's start.
+    let base = reader.valid_bytes;
+    let mut tail = Vec::new();
+    tail.extend_from_slice(&reader.last_raw[..consumed as usize]);
+    reader.inner.read_to_end(&mut tail).map_err(read_err)?;
+    let (skipped, truncation) = resync(&tail, base, fault.to_string(), &mut frames);
+    for k in &skipped {
+        tracing::warn!(
+            "telemetry log {} is damaged at byte {}: {}; skipped {} bytes to the next valid frame",
+            path.display(),
+            k.at,
+            k.reason,
+            k.bytes
+        );
+    }
+    if let Some(t) = &truncation {
+        // Without a skip before it, the damaged frame's number is known.
+        let at = if skipped.is_empty() { format!("frame {} (frame 0 is the metadata)", frames.len() + 1) } else { format!("byte {}", t.valid_bytes) };
+        tracing::warn!(
+            "telemetry log {} is damaged at {at}: {}; kept {} telemetry frames ({} bytes), dropped {} bytes",
+            path.display(),
+            t.reason,
+            frames.len(),
+            t.valid_bytes,
+            t.dropped_bytes
+        );
+    }
+    Ok(LogContents { meta, frames, skipped, truncation })
+}
+
+/// Whether a complete, valid telemetry frame starts at `tail[i..]`.
+fn frame_at(tail: &[u8], i: usize) -> bool {
+    let Some(head) = tail.get(i..i + FRAME_HEADER_LEN) else { return false };
+    let len = u32::from_le_bytes([head[0], head[1], head[2], head[3]]);
+    if len > MAX_RESYNC_LEN {
+        return false;
+    }
+    let Some(payload) = tail.get(i + FRAME_HEADER_LEN..i + FRAME_HEADER_LEN + len as usize) else { return false };
+    let stored = u32::from_le_bytes([head[4], head[5], head[6], head[7]]);
+    crc32fast::hash(payload) == stored && matches!(postcard::take_from_bytes::<Telemetry>(payload), Ok((_, rest)) if rest.is_empty())
+}
+
+/// Reads `tail` (file offset `base`, starting with a damaged frame whose fault
+/// is `reason`) by skipping to each next valid frame; returns the skips and the
+/// truncation of a damaged end.
+fn resync(tail: &[u8], base: u64, mut reason: String, frames: &mut Vec<Telemetry>) -> (Vec<Skip>, Option<Truncation>) {
+    let mut skipped = Vec::new();
+    let mut pos = 0usize;
+    loop {
+        let Some(next) = (pos + 1..tail.len()).find(|&i| frame_at(tail, i)) else {
+            let t = Truncation { valid_bytes: base + pos as u64, dropped_bytes: (tail.len() - pos) as u64, reason };
+            return (skipped, Some(t));
+        };
+        skipped.push(Skip { at: base + pos as u64, bytes: (next - pos) as u64, reason });
+        pos = next;
+        let mut r = FrameReader { inner: &tail[pos..], valid_bytes: 0, payload: Vec::new(), last_raw: Vec::new() };
+        loop {
+            match r.next::<Telemetry>("Telemetry").expect("reading from a slice does not fail") {
+                Next::Frame(t) => frames.push(t),
+                Next::End => return (skipped, None),
+                Next::Bad { fault, .. } => {
+                    reason = fault.to_string();
+                    pos += r.valid_bytes as usize;
+                    break;
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -412,7 +496,7 @@ mod tests {
     }
 
     fn read_one<T: DeserializeOwned>(bytes: &[u8]) -> Next<T> {
-        let mut r = FrameReader { inner: bytes, valid_bytes: 0, payload: Vec::new() };
+        let mut r = FrameReader { inner: bytes, valid_bytes: 0, payload: Vec::new(), last_raw: Vec::new() };
         r.next("value").expect("reading from a slice does not fail")
     }
 

@@ -41,3 +41,37 @@ fn controller_and_plant_steps_do_not_allocate() {
     assert_eq!(ctrl_allocs, 0, "Controller::step allocated");
     assert_eq!(plant_allocs, 0, "Plant::step allocated");
 }
+
+#[test]
+fn the_resync_tick_and_the_hold_do_not_allocate() {
+    CountingAllocator::mark_installed();
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper-ks2.toml");
+    let s = Scenario::load(&path).unwrap();
+    let (mut plant, mut tick) = runner::build_tick(&s).unwrap();
+    let period = s.controller.period_s();
+    let mut k = 0u64;
+    let mut run = |tick: &mut rtarm_control::Tick, plant: &mut rtarm_plant_sim::Plant, k: &mut u64, n: u64| {
+        for _ in 0..n {
+            let out = tick.step(*k as f64 * period, &runner::arm_state(&plant.state())).unwrap();
+            plant.step(&out.tau, period).unwrap();
+            *k += 1;
+        }
+    };
+    run(&mut tick, &mut plant, &mut k, 5000);
+    // A stall: 500 periods later, re-sync (transition planned, path ahead checked) and step.
+    k += 500;
+    let st = runner::arm_state(&plant.state());
+    let (r, n) = armed(|| tick.resync(k as f64 * period, &st));
+    r.unwrap();
+    assert!(tick.controller().blend().is_some(), "a transition was planned");
+    assert_eq!(n, 0, "Tick::resync allocated");
+    let (out, n) = armed(|| tick.step(k as f64 * period, &st));
+    out.unwrap();
+    assert_eq!(n, 0, "the first step after the re-sync allocated");
+    k += 1;
+    // The hold.
+    let theta = st.theta;
+    let (out, n) = armed(|| tick.hold(k as f64 * period, &theta, &st));
+    out.unwrap();
+    assert_eq!(n, 0, "Tick::hold allocated");
+}

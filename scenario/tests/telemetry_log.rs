@@ -341,21 +341,41 @@ fn flipped_byte_in_the_last_payload_is_a_crc_mismatch() {
 }
 
 #[test]
-fn damage_in_the_middle_drops_everything_after_it() {
+fn damage_in_the_middle_costs_only_the_damaged_frame() {
     let dir = tempfile::tempdir().unwrap();
     let want = frames(100);
     let path = write_log(dir.path(), "run.log", &meta(""), &want);
-    let mut bytes = std::fs::read(&path).unwrap();
-    let offsets = frame_offsets(&bytes);
-    // Frame 51 (telemetry frame 50): a CRC bit flipped.
-    bytes[offsets[51] + 5] ^= 0x01;
+    let good = std::fs::read(&path).unwrap();
+    let offsets = frame_offsets(&good);
+    // Frame 51 (telemetry frame 50): a CRC bit flipped; frame 11: a payload byte;
+    // frame 71: its length field.
+    for (frame, byte) in [(51usize, 5usize), (11, 40), (71, 1)] {
+        let mut bytes = good.clone();
+        bytes[offsets[frame] + byte] ^= 0x01;
+        std::fs::write(&path, &bytes).unwrap();
+        let got = read_log(&path).unwrap();
+        let k = frame - 1;
+        let kept: Vec<_> = want[..k].iter().chain(&want[k + 1..]).copied().collect();
+        assert_bit_identical(&got.frames, &kept);
+        assert_eq!(got.truncation, None, "frame {frame}");
+        assert_eq!(got.skipped.len(), 1, "frame {frame}: {:?}", got.skipped);
+        let s = &got.skipped[0];
+        assert_eq!((s.at, s.bytes), (offsets[frame] as u64, (offsets[frame + 1] - offsets[frame]) as u64), "frame {frame}");
+        assert!(!got.is_intact());
+    }
+    // Two damaged frames in a row and one further on: three frames lost, two skips.
+    let mut bytes = good.clone();
+    for frame in [30usize, 31, 60] {
+        bytes[offsets[frame] + 8] ^= 0x80;
+    }
     std::fs::write(&path, &bytes).unwrap();
     let got = read_log(&path).unwrap();
-    assert_bit_identical(&got.frames, &want[..50]);
-    assert_eq!(
-        got.truncation.map(|t| (t.valid_bytes, t.dropped_bytes)),
-        Some((offsets[51] as u64, (bytes.len() - offsets[51]) as u64))
-    );
+    assert_eq!(got.frames.len(), 97);
+    assert_eq!(got.skipped.iter().map(|s| (s.at, s.bytes)).collect::<Vec<_>>(), vec![
+        (offsets[30] as u64, (offsets[32] - offsets[30]) as u64),
+        (offsets[60] as u64, (offsets[61] - offsets[60]) as u64)
+    ]);
+    assert!(got.skipped[0].reason.starts_with("CRC mismatch"), "{}", got.skipped[0].reason);
 }
 
 #[test]
@@ -538,7 +558,7 @@ fn same_f64(text: &str, want: f64) -> bool {
 #[test]
 fn csv_has_the_documented_columns_and_round_trips_every_value() {
     let want = frames(300);
-    let contents = LogContents { meta: meta(""), frames: want.clone(), truncation: None };
+    let contents = LogContents { meta: meta(""), frames: want.clone(), skipped: vec![], truncation: None };
     let mut out = Vec::new();
     write_csv(&contents, &mut out).unwrap();
     let text = String::from_utf8(out).unwrap();
@@ -610,7 +630,7 @@ fn trace_from_log_parses_the_scenario_and_copies_every_field() {
     let mut want = frames(200);
     want[0].flags = telemetry_flags::PROJECTION_ACTIVE;
     want[1].flags = !(telemetry_flags::PROJECTION_ACTIVE | telemetry_flags::SAFE_COMMAND);
-    let contents = LogContents { meta: meta(&text), frames: want.clone(), truncation: None };
+    let contents = LogContents { meta: meta(&text), frames: want.clone(), skipped: vec![], truncation: None };
     let (scenario, trace) = trace_from_log(&contents).unwrap();
     // A stop record (SAFE_COMMAND) is not a control tick.
     let mut with_stop = contents.clone();
@@ -648,7 +668,7 @@ fn trace_from_log_parses_the_scenario_and_copies_every_field() {
 
 #[test]
 fn trace_from_log_rejects_a_bad_embedded_scenario() {
-    let contents = LogContents { meta: meta("name = 3"), frames: vec![], truncation: None };
+    let contents = LogContents { meta: meta("name = 3"), frames: vec![], skipped: vec![], truncation: None };
     let err = trace_from_log(&contents).unwrap_err();
     assert!(format!("{err:#}").contains("embedded in the telemetry log"), "{err:#}");
 }

@@ -45,7 +45,7 @@ fn run_with_plant_sim_as_the_plant_cmd_is_bit_identical_to_in_process() {
     let pc = PlantSimConfig::load(&dir.join("plant.toml")).unwrap();
     assert_eq!((pc.ipc.instance.as_str(), pc.run.ticks), (d.instance.as_str(), Some(s.ticks())));
     let log = read_log(&dir.join("telemetry.rtlog")).unwrap();
-    assert!(log.truncation.is_none());
+    assert!(log.is_intact());
     assert_bit_identical(&log.frames, &inproc);
     rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
     d.assert_no_residue();

@@ -130,6 +130,18 @@ fn a_2_s_plant_stall_at_20_s_resumes_the_path_inside_the_limits() {
     let l = logs(&[&daemon, &plant]);
     assert!(frames.iter().any(|f| f.fault == fault_code::PEER_TIMEOUT), "the stall was detected\n{l}");
     check_run(&frames, &s, &l);
+    // The law's part of the re-sync tick is allocation-free (scenario/tests/no_alloc.rs);
+    // what the daemon's loop allocates in that iteration is reported here (a tick's
+    // `heap_allocations` counts from the wake-up before it, so the next tick's is the
+    // re-sync iteration's). Measured: 2; their source in the loop is not found yet.
+    let k = frames.iter().position(|f| f.flags & telemetry_flags::RESYNC != 0).unwrap();
+    let (r, next) = (&frames[k], &frames[k + 1]);
+    eprintln!(
+        "re-sync tick: {} us from state to command; loop allocations {} (iteration before), {} (re-sync iteration)",
+        r.compute_ns / 1000,
+        r.heap_allocations,
+        next.heap_allocations
+    );
     assert!(l.contains("resuming the path"), "{l}");
     assert!(ds.success() && ps.success(), "daemon {ds}, plant {ps}\n{l}");
     drop((tel, node, daemon, plant));
