@@ -95,6 +95,29 @@ install_config() {
     fi
 }
 
+# install_iceoryx2_config SRC DST: the iceoryx2 config with a per-install random file prefix
+# (rtarm_<16 hex digits>_ instead of the shipped rtarm_), mode 0640: another local user cannot
+# predict the names of the domain's files in /dev/shm and so cannot pre-create one to block the
+# units (rtarm's StrictModes check would refuse such a file by name; with an unpredictable prefix
+# there is none). An installed file that differs from the shipped one only in its prefix counts
+# as unchanged; one edited otherwise is kept (the shipped one, with a fresh prefix, goes to .new).
+install_iceoryx2_config() {
+    local tmp
+    tmp=$(mktemp)
+    local random
+    random=$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')
+    sed "s/^prefix = \"rtarm_\"\$/prefix = \"rtarm_${random}_\"/" "$1" >"$tmp"
+    if [ ! -e "$2" ]; then
+        install_file "$tmp" "$2" 0640
+    elif cmp -s <(sed 's/^prefix = .*/prefix/' "$1") <(sed 's/^prefix = .*/prefix/' "$2"); then
+        echo "  unchanged $2"
+    else
+        echo "  kept $2 (it differs from the shipped one, which is installed as $2.new)"
+        install_file "$tmp" "$2.new" 0640
+    fi
+    rm -f "$tmp"
+}
+
 # A unit, with ExecStart= following --prefix.
 install_unit() {
     local src=$1 dst=$unit_dir/$(basename "$1")
@@ -117,7 +140,7 @@ done
 echo "configs -> $etc_dir"
 install_config "$here/config/daemon.toml" "$etc_dir/daemon.toml"
 install_config "$here/config/plant-sim.toml" "$etc_dir/plant-sim.toml"
-install_config "$here/iceoryx2/iceoryx2.toml" "$etc_dir/iceoryx2.toml"
+install_iceoryx2_config "$here/iceoryx2/iceoryx2.toml" "$etc_dir/iceoryx2.toml"
 
 echo "units -> $unit_dir"
 for u in rtarm-daemon.service rtarm-plant-sim.service rtarm.target; do
@@ -139,6 +162,11 @@ elif command -v systemd-sysusers >/dev/null; then
 else
     run useradd --system --user-group --no-create-home --home-dir / --shell /usr/sbin/nologin \
         --comment "rtarm real-time arm control" rtarm
+fi
+
+# The services read the iceoryx2 config (0640): its group is theirs.
+if [ -f "$etc_dir/iceoryx2.toml" ] && getent group rtarm >/dev/null; then
+    run chgrp rtarm "$etc_dir/iceoryx2.toml"
 fi
 
 if [ -d /run/systemd/system ]; then

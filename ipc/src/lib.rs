@@ -12,6 +12,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod config_file;
+pub mod domain_check;
 pub mod instance_lock;
 pub mod logging;
 pub mod notify;

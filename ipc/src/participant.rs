@@ -83,7 +83,11 @@ pub fn main<C: ParticipantConfig>(name: &str, args: Args, run: impl FnOnce(&C) -
     if let Err(e) = cfg.run_limits_mut().validate() {
         return fail(e.to_string());
     }
-    // One process per role and instance (crate::instance_lock), before any service is touched.
+    // The domain is this user's alone (crate::domain_check), then one process per
+    // role and instance (crate::instance_lock), before any service is touched.
+    if let Err(e) = crate::domain_check::check(cfg.ipc()) {
+        return fail(e.to_string());
+    }
     let lock = match crate::instance_lock::acquire(cfg.ipc(), name) {
         Ok(l) => l,
         Err(e) => return fail(e.to_string()),

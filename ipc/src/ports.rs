@@ -33,6 +33,8 @@ pub enum IpcError {
     Wait,
     #[error(transparent)]
     Config(#[from] crate::config::IpcConfigError),
+    #[error(transparent)]
+    Domain(crate::domain_check::DomainError),
 }
 
 fn setup<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
@@ -62,10 +64,13 @@ pub fn iceoryx2_config(cfg: &IpcConfig) -> Result<Config, IpcError> {
     Ok(config)
 }
 
-/// Creates this process's node: explicit configuration, iceoryx2's signal
+/// Creates this process's node: the domain checked first
+/// ([`crate::domain_check`]), explicit configuration, iceoryx2's signal
 /// handling disabled (the process owns SIGINT/SIGTERM, see [`crate::shutdown`]),
 /// and the resources of dead nodes of this domain cleaned up first.
 pub fn open_node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
+    // StrictModes: the root and the domain's files are this user's alone.
+    crate::domain_check::check(cfg)?;
     let config = iceoryx2_config(cfg)?;
     let node_name = NodeName::new(name).map_err(setup(format!("use node name {name:?}")))?;
     let node = NodeBuilder::new()

@@ -31,7 +31,9 @@ const HEADER: &str = "\
 # Everything is iceoryx2 0.10's default except
 #   global.root-path = /run/rtarm/iceoryx2/ (under the units' RuntimeDirectory=rtarm, which
 #                      survives either unit's restart: RuntimeDirectoryPreserve=yes), and
-#   global.prefix    = rtarm_ (the prefix of every file of the domain, in /dev/shm too).
+#   global.prefix    = rtarm_ (the prefix of every file of the domain, in /dev/shm too;
+#                      deploy/install.sh installs it as rtarm_<16 random hex digits>_, mode
+#                      0640, so no other user can predict the names and pre-create one).
 # The service settings that matter to the wire (buffer sizes, history, max ports) are set
 # explicitly by each participant (docs/protocol.md); the defaults below only apply to the rest.
 #

@@ -50,7 +50,7 @@ fn the_resync_tick_and_the_hold_do_not_allocate() {
     let (mut plant, mut tick) = runner::build_tick(&s).unwrap();
     let period = s.controller.period_s();
     let mut k = 0u64;
-    let mut run = |tick: &mut rtarm_control::Tick, plant: &mut rtarm_plant_sim::Plant, k: &mut u64, n: u64| {
+    let run = |tick: &mut rtarm_control::Tick, plant: &mut rtarm_plant_sim::Plant, k: &mut u64, n: u64| {
         for _ in 0..n {
             let out = tick.step(*k as f64 * period, &runner::arm_state(&plant.state())).unwrap();
             plant.step(&out.tau, period).unwrap();

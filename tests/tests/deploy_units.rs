@@ -447,6 +447,22 @@ fn install_sh_is_idempotent_keeps_edited_configs_and_enables_nothing() {
         assert_eq!(std::fs::read(format!("{DEPLOY}/{src}")).unwrap(), std::fs::read(root.path().join(dst)).unwrap(), "{dst}");
     }
 
+    // The iceoryx2 config gets a per-install random prefix (rtarm_<16 hex>_), mode 0640, and
+    // is otherwise the shipped one: another user cannot predict the domain's file names.
+    let installed = std::fs::read_to_string(root.path().join("etc/rtarm/iceoryx2.toml")).unwrap();
+    let line = installed.lines().find(|l| l.starts_with("prefix = ")).expect("a prefix line");
+    let hex = line.strip_prefix("prefix = \"rtarm_").and_then(|r| r.strip_suffix("_\"")).unwrap_or_else(|| panic!("{line}"));
+    assert!(hex.len() == 16 && hex.chars().all(|c| c.is_ascii_hexdigit()), "{line}");
+    let shipped = std::fs::read_to_string(format!("{DEPLOY}/iceoryx2/iceoryx2.toml")).unwrap();
+    assert_eq!(installed.replace(line, "prefix = \"rtarm_\""), shipped);
+    use std::os::unix::fs::PermissionsExt;
+    assert_eq!(std::fs::metadata(root.path().join("etc/rtarm/iceoryx2.toml")).unwrap().permissions().mode() & 0o777, 0o640);
+    let other = tempfile::tempdir().unwrap();
+    let (ok, out) = install(&["--destdir", other.path().to_str().unwrap()]);
+    assert!(ok, "{out}");
+    let second = std::fs::read_to_string(other.path().join("etc/rtarm/iceoryx2.toml")).unwrap();
+    assert_ne!(second, installed, "two installs got the same prefix");
+
     // Again: nothing to do.
     let (ok, out) = install(&["--destdir", dest]);
     assert!(ok, "{out}");
