@@ -1050,7 +1050,9 @@ def _loop(cfg, ports, my_id, version, period_ns, period_s, pacing, wake, margin_
         rate_hz=cfg["rate_hz"], misbehave=misbehave or "none",
         event_wait_overshoot_ms=round(ports.wait_overshoot_ns / 1e6, 3))
     end_wait = time.monotonic_ns() + cfg["startup_timeout_ms"] * 1_000_000
-    while ports.subscribers() < 1:
+    # A controller subscribes to the states *and* publishes commands: a monitor that
+    # only reads the states must not start the run.
+    while ports.subscribers() < 1 or ports.publishers() < 1:
         if _shutdown:
             return "signal"
         if time.monotonic_ns() >= end_wait:

@@ -38,6 +38,8 @@ pub enum DomainError {
     FileOwner { path: PathBuf, owner: u32, me: u32, mode: u32 },
     #[error("cannot inspect {}: {reason}", .path.display())]
     Io { path: PathBuf, reason: String },
+    #[error("cannot create the iceoryx2 root {}: {reason} ([ipc] iceoryx2-root must be a directory this user can create)", .path.display())]
+    RootCreate { path: PathBuf, reason: String },
 }
 
 /// The root directory and file prefix of `cfg`'s iceoryx2 domain.
@@ -58,10 +60,19 @@ pub fn check(cfg: &IpcConfig) -> Result<(), crate::IpcError> {
 /// [`check`] on explicit paths, as user `me`.
 pub fn check_paths(root: &Path, shm: &Path, prefix: &str, me: u32) -> Result<(), DomainError> {
     let io = |path: &Path, e: std::io::Error| DomainError::Io { path: path.to_path_buf(), reason: e.to_string() };
-    // The root directory, if it exists already (iceoryx2 creates it 0755 otherwise).
+    // The root directory; created here (0700) when it does not exist yet, so a
+    // root that cannot be created is named here rather than an iceoryx2
+    // `InternalError` later.
     let root_dir = root.components().as_path();
     match std::fs::symlink_metadata(root_dir) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound || e.raw_os_error() == Some(nix::errno::Errno::ENOTDIR as i32) => {
+            use std::os::unix::fs::DirBuilderExt;
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(root_dir)
+                .map_err(|e| DomainError::RootCreate { path: root_dir.to_path_buf(), reason: e.to_string() })?;
+        }
         Err(e) => return Err(io(root_dir, e)),
         Ok(m) => {
             if !m.file_type().is_dir() {
@@ -102,6 +113,49 @@ pub fn check_paths(root: &Path, shm: &Path, prefix: &str, me: u32) -> Result<(),
     Ok(())
 }
 
+/// The iceoryx2 root of the launcher's runs when none is given: a directory of
+/// this user's, never iceoryx2's shared default in the temporary directory (where
+/// another user could create it first). `$XDG_RUNTIME_DIR/rtarm/iceoryx2` when the
+/// runtime directory is set and this user's alone (mode without group/other
+/// write), else `/tmp/rtarm-<uid>/iceoryx2`, whose parent is created 0700 or must
+/// already be this user's and not accessible to others.
+pub fn user_root() -> Result<PathBuf, DomainError> {
+    let me = nix::unistd::geteuid().as_raw();
+    if let Some(dir) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+        if dir.is_absolute() {
+            if let Ok(m) = std::fs::symlink_metadata(&dir) {
+                if m.file_type().is_dir() && m.uid() == me && m.mode() & 0o022 == 0 {
+                    return Ok(dir.join("rtarm").join("iceoryx2"));
+                }
+            }
+        }
+    }
+    let parent = std::env::temp_dir().join(format!("rtarm-{me}"));
+    match std::fs::symlink_metadata(&parent) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            use std::os::unix::fs::DirBuilderExt;
+            std::fs::DirBuilder::new()
+                .mode(0o700)
+                .create(&parent)
+                .map_err(|e| DomainError::RootCreate { path: parent.clone(), reason: e.to_string() })?;
+        }
+        Err(e) => return Err(DomainError::Io { path: parent, reason: e.to_string() }),
+        Ok(m) => {
+            let mode = m.mode() & 0o7777;
+            if !m.file_type().is_dir() {
+                return Err(DomainError::RootNotDir { path: parent });
+            }
+            if m.uid() != me {
+                return Err(DomainError::RootOwner { path: parent, owner: m.uid(), me, mode });
+            }
+            if mode & 0o077 != 0 {
+                return Err(DomainError::RootMode { path: parent, owner: m.uid(), mode });
+            }
+        }
+    }
+    Ok(parent.join("iceoryx2"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -131,8 +185,17 @@ mod tests {
         let e = check_paths(&root, &shm, "p_", me).unwrap_err();
         assert!(matches!(e, DomainError::RootMode { mode: 0o777, .. }), "{e}");
         assert!(e.to_string().contains("has mode 0777, writable by group or others"), "{e}");
-        // A missing root is fine (iceoryx2 creates it 0755).
-        assert_eq!(check_paths(&dir.path().join("absent"), &shm, "p_", me), Ok(()));
+        // A missing root is created, owner-only.
+        let absent = dir.path().join("absent/iox2");
+        assert_eq!(check_paths(&absent, &shm, "p_", me), Ok(()));
+        assert_eq!(std::fs::metadata(&absent).unwrap().mode() & 0o777, 0o700);
+        // One that cannot be created is named.
+        let file = dir.path().join("a-file");
+        std::fs::write(&file, b"").unwrap();
+        let e = check_paths(&file.join("iox2"), &shm, "p_", me).unwrap_err();
+        assert!(e.to_string().starts_with(&format!("cannot create the iceoryx2 root {}/iox2: ", file.display())), "{e}");
+        let e = check_paths(&file, &shm, "p_", me).unwrap_err();
+        assert!(matches!(e, DomainError::RootNotDir { .. }), "{e}");
     }
 
     #[test]
@@ -149,7 +212,7 @@ mod tests {
         assert_eq!(check_paths(&dir.path().join("absent"), &shm, "p_", me), Ok(()));
         assert_eq!(std::fs::metadata(&f).unwrap().mode() & 0o777, 0o600);
         // Another user's: refused by name.
-        let e = check_paths(&dir.path().join("absent"), &shm, "p_", me + 1).unwrap_err();
+        let e = check_paths(&dir.path().join("absent-2"), &shm, "p_", me + 1).unwrap_err();
         assert!(matches!(&e, DomainError::FileOwner { path, .. } if path == &f), "{e}");
         assert!(e.to_string().contains("it blocks or disturbs this iceoryx2 domain"), "{e}");
     }

@@ -89,7 +89,8 @@ struct ParamArgs {
     /// iceoryx2 instance prefix of the controller's services.
     #[arg(long, default_value = "rtarm", global = true)]
     instance: String,
-    /// iceoryx2 root path of the controller's domain (default: iceoryx2's).
+    /// iceoryx2 root path of the controller's domain (default: that of `rtarm run`,
+    /// $XDG_RUNTIME_DIR/rtarm/iceoryx2, else /tmp/rtarm-<uid>/iceoryx2).
     #[arg(long, value_name = "DIR", global = true)]
     iceoryx2_root: Option<PathBuf>,
     /// iceoryx2 file prefix of the controller's domain (default: iceoryx2's).
@@ -114,7 +115,10 @@ enum ParamAction {
 fn param(a: &ParamArgs) -> anyhow::Result<()> {
     let ipc = IpcConfig {
         instance: a.instance.clone(),
-        iceoryx2_root: a.iceoryx2_root.clone(),
+        iceoryx2_root: Some(match &a.iceoryx2_root {
+            Some(r) => r.clone(),
+            None => rtarm_ipc::domain_check::user_root()?,
+        }),
         iceoryx2_prefix: a.iceoryx2_prefix.clone(),
         iceoryx2_config: None,
     };
@@ -182,7 +186,8 @@ struct RunArgs {
     /// iceoryx2 instance prefix of the service names.
     #[arg(long, default_value = "rtarm")]
     instance: String,
-    /// iceoryx2 root path (default: iceoryx2's).
+    /// iceoryx2 root path (default: $XDG_RUNTIME_DIR/rtarm/iceoryx2, else /tmp/rtarm-<uid>/iceoryx2:
+    /// a directory of this user's, not iceoryx2's shared /tmp/iceoryx2).
     #[arg(long, value_name = "DIR")]
     iceoryx2_root: Option<PathBuf>,
     /// iceoryx2 file prefix (default: iceoryx2's).
@@ -333,7 +338,12 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
     }
     let ipc = IpcConfig {
         instance: args.instance.clone(),
-        iceoryx2_root: args.iceoryx2_root.clone(),
+        // Without --iceoryx2-root: a directory of this user's (rtarm_ipc::domain_check::user_root),
+        // never iceoryx2's shared default in the temporary directory.
+        iceoryx2_root: Some(match &args.iceoryx2_root {
+            Some(r) => r.clone(),
+            None => rtarm_ipc::domain_check::user_root()?,
+        }),
         iceoryx2_prefix: args.iceoryx2_prefix.clone(),
         iceoryx2_config: None,
     };

@@ -437,3 +437,33 @@ fn sigint_stops_a_timer_run_cleanly_and_still_writes_the_outputs() {
         .collect();
     assert!(shm.is_empty(), "iceoryx2 residue in /dev/shm: {shm:?}");
 }
+
+#[test]
+fn a_daemon_killed_mid_run_still_leaves_a_summary_naming_it() {
+    let tmp = TempDir::new("daemon-crash");
+    let name = format!("cli-crash-{}", std::process::id());
+    let scenario = short_scenario(tmp.path(), "paper-ks2.toml", &name);
+    let text = std::fs::read_to_string(&scenario).unwrap().replace("duration-s = 2.0", "duration-s = 20.0");
+    std::fs::write(&scenario, text).unwrap();
+    let out_dir = tmp.path().join("out");
+    let daemon_toml = out_dir.join(&name).join("daemon.toml");
+    // Once the run is under way: kill -9 the daemon started with this run's config.
+    let killer = std::thread::spawn(move || {
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        while !daemon_toml.exists() && std::time::Instant::now() < until {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1500));
+        let pattern = format!("rtarm-daemon --config {}", daemon_toml.display());
+        Command::new("pkill").args(["-9", "-f", &pattern]).status().unwrap().success()
+    });
+    let out = run_paced(&[&scenario], &out_dir, "timer");
+    assert!(killer.join().unwrap(), "the daemon was found and killed");
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "stderr:\n{stderr}");
+    let s = read_summary(&out_dir.join(&name));
+    assert_eq!(s["completed"], false);
+    let fault = s["fault"].as_str().unwrap_or_default().to_string();
+    assert!(fault.contains("rtarm-daemon signal: 9"), "summary fault: {fault:?}\nstderr:\n{stderr}");
+    assert!(f(&s, "duration_s") > 1.0 && f(&s, "duration_s") < 19.0, "{s}");
+}

@@ -254,7 +254,19 @@ pub fn serve(cfg: &PlantSimConfig) -> Result<ServeReport, ServeError> {
     // Services open: the plant serves (READY=1 under systemd, before any controller comes).
     rtarm_ipc::notify::ready();
     tracing::info!(instance = %instance, pacing = ?t.pacing, wake = ?t.wake, rate_hz = cfg.rate_hz, "waiting for a controller");
-    if !io.state_out.wait_for_subscribers(1, Duration::from_millis(t.startup_timeout_ms)) {
+    // A controller is there once it subscribes to the states *and* publishes
+    // commands: a monitor that only reads the states must not start the run (the
+    // first state would then wait for a first command that may come too late).
+    let until = clock::now_ns() + t.startup_timeout_ms * 1_000_000;
+    let mut controller = false;
+    while !shutdown::requested() && clock::now_ns() < until {
+        if io.state_out.subscribers() >= 1 && io.cmd_in.publishers() >= 1 {
+            controller = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    if !controller {
         if shutdown::requested() {
             return Ok(ServeReport { end: ServeEnd::Signal, states: 0, stale_commands: 0 });
         }

@@ -199,6 +199,11 @@ fn stop(child: &mut Child, grace: Duration) -> anyhow::Result<ExitStatus> {
     Ok(child.wait()?)
 }
 
+/// How long the plant may run on after the controller exited before the run is
+/// ended (the plant's own shutdown, on the controller's last command, comes well
+/// within it).
+const DAEMON_GONE_GRACE: Duration = Duration::from_secs(3);
+
 /// Runs a scenario as two processes and records its telemetry. The scenario
 /// must configure every limit of `[safety]` (saturation, rate limit, joint
 /// guard): no config the launcher writes runs the arm without them.
@@ -272,6 +277,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let mut exited: Option<Instant> = None;
     let mut tel_in = Some(tel_in);
     let mut final_at: Option<Instant> = None;
+    let mut daemon_gone: Option<Instant> = None;
     loop {
         let mut got = false;
         while let Some(m) = match &tel_in {
@@ -299,7 +305,22 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
             plant.terminate();
             forwarded_signal = true;
         }
-        let done = daemon.try_wait()?.is_some() && plant.try_wait()?.is_some();
+        let daemon_exited = daemon.try_wait()?.is_some();
+        let done = daemon_exited && plant.try_wait()?.is_some();
+        if daemon_exited && !done {
+            // The controller is gone (a crash, a kill -9) and the plant holds its safe
+            // torque waiting for a controller that will not come: stop it after a grace
+            // period, so the run still ends with a summary of what was recorded.
+            match daemon_gone {
+                None => daemon_gone = Some(Instant::now()),
+                Some(t) if t.elapsed() > DAEMON_GONE_GRACE => {
+                    tracing::warn!("rtarm-daemon exited while the plant runs: stopping the plant; the summary covers what was recorded");
+                    let _ = plant.stop(Duration::from_secs(2));
+                    break;
+                }
+                Some(_) => {}
+            }
+        }
         if final_at.is_some_and(|t| t.elapsed() > Duration::from_secs(5)) {
             // The processes had 5 s to stop after the last message: stop() below ends them.
             break;

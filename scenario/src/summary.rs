@@ -31,6 +31,89 @@ pub const LAST_WINDOW_S: f64 = 10.0;
 /// steps from the resting zero), s.
 pub const TORQUE_RATE_FROM_S: f64 = 0.01;
 
+/// A figure of summary.json that is not finite is written as the string "NaN",
+/// "inf" or "-inf" (JSON has no such numbers, and serde_json would write null,
+/// which here means "no data"); read back the same way.
+mod explicit {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    pub(super) enum Figure {
+        Number(f64),
+        Word(String),
+    }
+
+    pub(super) fn to_f64<E: serde::de::Error>(f: Figure) -> Result<f64, E> {
+        match f {
+            Figure::Number(v) => Ok(v),
+            Figure::Word(w) => match w.as_str() {
+                "NaN" => Ok(f64::NAN),
+                "inf" => Ok(f64::INFINITY),
+                "-inf" => Ok(f64::NEG_INFINITY),
+                other => Err(E::custom(format!("expected a number, \"NaN\", \"inf\" or \"-inf\", found \"{other}\""))),
+            },
+        }
+    }
+
+    pub(super) fn word(v: f64) -> &'static str {
+        if v.is_nan() {
+            "NaN"
+        } else if v > 0.0 {
+            "inf"
+        } else {
+            "-inf"
+        }
+    }
+
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            None => s.serialize_none(),
+            Some(x) if x.is_finite() => s.serialize_some(x),
+            Some(x) => s.serialize_some(word(*x)),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        Option::<Figure>::deserialize(d)?.map(to_f64).transpose()
+    }
+}
+
+/// [`explicit`] for an array of figures.
+mod explicit_array {
+    use super::explicit::{to_f64, word, Figure};
+    use serde::ser::SerializeTuple;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer, const K: usize>(v: &Option<[f64; K]>, s: S) -> Result<S::Ok, S::Error> {
+        struct Row<'a, const K: usize>(&'a [f64; K]);
+        impl<const K: usize> serde::Serialize for Row<'_, K> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let mut t = s.serialize_tuple(K)?;
+                for x in self.0 {
+                    if x.is_finite() {
+                        t.serialize_element(x)?;
+                    } else {
+                        t.serialize_element(word(*x))?;
+                    }
+                }
+                t.end()
+            }
+        }
+        match v {
+            None => s.serialize_none(),
+            Some(a) => s.serialize_some(&Row(a)),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, const K: usize>(d: D) -> Result<Option<[f64; K]>, D::Error> {
+        let Some(v) = Option::<Vec<Figure>>::deserialize(d)? else { return Ok(None) };
+        let n = v.len();
+        let vals: Vec<f64> = v.into_iter().map(to_f64).collect::<Result<_, D::Error>>()?;
+        vals.try_into().map(Some).map_err(|_| serde::de::Error::invalid_length(n, &"an array of the parameter count"))
+    }
+}
+
 /// Summary of one run; written as `summary.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -51,35 +134,47 @@ pub struct Summary {
     /// The fault that ended the run early, if any.
     pub fault: Option<String>,
     /// min beta(theta) over all ticks, Eq. (66).
+    #[serde(with = "explicit")]
     pub min_beta: Option<f64>,
     /// Ticks where at least one joint is outside [min - 1e-6, max + 1e-6] rad.
     pub joint_limit_violation_ticks: u64,
     /// The same count for each joint.
     pub joint_limit_violation_ticks_per_joint: [u64; N],
     /// max ||e|| over all ticks, m.
+    #[serde(with = "explicit")]
     pub max_tracking_error_m: Option<f64>,
     /// max ||e|| over t >= duration_s - 10 s, m.
+    #[serde(with = "explicit")]
     pub max_tracking_error_last_10s_m: Option<f64>,
     /// ||e|| at the last tick, m.
+    #[serde(with = "explicit")]
     pub final_tracking_error_m: Option<f64>,
     /// min beta over t >= 1 s.
+    #[serde(with = "explicit")]
     pub min_beta_after_1s: Option<f64>,
     /// Mean beta over the ticks with t >= 1 s.
+    #[serde(with = "explicit")]
     pub mean_beta_after_1s: Option<f64>,
     /// Smallest signed distance of any joint to its nearest limit over t >= 1 s, rad
     /// (negative when outside).
+    #[serde(with = "explicit")]
     pub min_joint_margin_after_1s_rad: Option<f64>,
     /// phi_hat at the last tick.
+    #[serde(with = "explicit_array")]
     pub phi_hat_final: Option<[f64; P]>,
     /// The plant's true phi.
     pub phi_true: [f64; P],
     /// ||phi_hat_final - phi|| / ||phi||.
+    #[serde(with = "explicit")]
     pub phi_hat_rel_error_final: Option<f64>,
     /// max |tau_i| over all ticks and joints, N m (the torque sent, after shaping).
+    #[serde(with = "explicit")]
     pub max_torque_nm: Option<f64>,
     /// max |tau_i(k) - tau_i(k-1)| / (t_k - t_(k-1)) over ticks with t_k > 10 ms, N m/s.
+    #[serde(with = "explicit")]
     pub max_torque_rate_nm_per_s: Option<f64>,
     /// The same over the ticks with t_k <= 10 ms (the start-up), N m/s.
+    #[serde(with = "explicit")]
     pub max_torque_rate_first_10ms_nm_per_s: Option<f64>,
     /// Ticks where the projection of Remark 4 changed the least-squares step.
     pub projection_active_ticks: u64,
@@ -505,6 +600,33 @@ mod tests {
         assert_eq!((s.min_beta, s.max_tracking_error_m, s.phi_hat_final), (None, None, None));
         let back: Summary = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
         assert_eq!(back, s);
+    }
+
+    #[test]
+    fn non_finite_figures_are_explicit_strings_not_null() {
+        let trace = Trace { samples: vec![], phi_true: phi_true(), fault: None };
+        let mut s = Summary::new(&scenario(), &trace);
+        s.max_tracking_error_m = Some(f64::NAN);
+        s.max_torque_nm = Some(f64::INFINITY);
+        s.min_joint_margin_after_1s_rad = Some(f64::NEG_INFINITY);
+        s.final_tracking_error_m = Some(1.5e-4);
+        let mut phi = [0.25; P];
+        phi[3] = f64::NAN;
+        s.phi_hat_final = Some(phi);
+        let v: serde_json::Value = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["max_tracking_error_m"], "NaN");
+        assert_eq!(v["max_torque_nm"], "inf");
+        assert_eq!(v["min_joint_margin_after_1s_rad"], "-inf");
+        assert_eq!(v["final_tracking_error_m"], 1.5e-4);
+        assert_eq!(v["min_beta"], serde_json::Value::Null, "no data stays null");
+        assert_eq!(v["phi_hat_final"][3], "NaN");
+        assert_eq!(v["phi_hat_final"][0], 0.25);
+        let back: Summary = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert!(back.max_tracking_error_m.unwrap().is_nan() && back.phi_hat_final.unwrap()[3].is_nan());
+        assert_eq!(back.max_torque_nm, Some(f64::INFINITY));
+        let bad = serde_json::to_string(&s).unwrap().replace("\"-inf\"", "\"minus\"");
+        let e = serde_json::from_str::<Summary>(&bad).unwrap_err().to_string();
+        assert!(e.contains("expected a number, \"NaN\", \"inf\" or \"-inf\", found \"minus\""), "{e}");
     }
 
     #[test]

@@ -73,3 +73,30 @@ fn rtarm_run_on_an_instance_in_use_is_refused_before_it_starts_anything() {
     rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
     d.assert_no_residue();
 }
+
+#[test]
+fn a_state_monitor_started_before_the_controller_does_not_break_the_start() {
+    use rtarm_ipc::{open_node, Inbox, PubSubSettings, WakeStrategy};
+    use rtarm_protocol::{Instance, JointState};
+    use rtarm_scenario::ipc_run::plant_config;
+    let d = Domain::new("early_monitor");
+    let o = ipc_options(&d, Pacing::Fast);
+    let s = paper_scenario(Some(0.999));
+    let dc = daemon_config(&s, &o);
+    let pc = plant_config(&s, &o);
+    // A monitor reads the plant's states before any controller exists.
+    let inst = Instance::new(&d.instance).unwrap();
+    let node = open_node(&d.ipc(), "early-monitor").unwrap();
+    let states = Inbox::<JointState>::open(&node, &inst.state_service(), None, PubSubSettings::LOCKSTEP, WakeStrategy::Spin, 0).unwrap();
+    let mut plant = spawn(&d, &o.plant_bin, "plant", &pc);
+    std::thread::sleep(Duration::from_millis(1000));
+    // The plant has not started the run for the monitor: no state yet.
+    assert!(states.try_recv().unwrap().is_none(), "the plant published a state before a controller came");
+    let mut daemon = spawn(&d, &o.daemon_bin, "daemon", &dc);
+    let (ds, ps) = (daemon.wait(Duration::from_secs(20)), plant.wait(Duration::from_secs(20)));
+    assert!(ds.success() && ps.success(), "daemon {ds}: {}\nplant {ps}: {}", daemon.log_text(), plant.log_text());
+    assert!(daemon.log_text().contains("ticks=1000"), "the whole run was controlled:\n{}", daemon.log_text());
+    drop((states, node, daemon, plant));
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+}
