@@ -513,7 +513,10 @@ pub fn cleanup_domain(cfg: &IpcConfig) -> Result<bool, IpcError> {
     iceoryx2::node::Node::<ipc::Service>::list(&config, |state| {
         match state {
             iceoryx2::node::NodeState::Dead(view) => dead.push(view),
-            _ => alive += 1,
+            other => {
+                tracing::debug!(node = ?other, "cleanup: a node of the domain is not dead");
+                alive += 1
+            }
         }
         CallbackProgression::Continue
     })

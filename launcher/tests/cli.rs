@@ -443,8 +443,8 @@ fn a_daemon_killed_mid_run_still_leaves_a_summary_naming_it() {
     let tmp = TempDir::new("daemon-crash");
     let name = format!("cli-crash-{}", std::process::id());
     let scenario = short_scenario(tmp.path(), "paper-ks2.toml", &name);
-    let text = std::fs::read_to_string(&scenario).unwrap().replace("duration-s = 2.0", "duration-s = 20.0");
-    std::fs::write(&scenario, text).unwrap();
+    let longer = std::fs::read_to_string(&scenario).unwrap().replace("duration-s = 2.0", "duration-s = 20.0");
+    std::fs::write(&scenario, longer).unwrap();
     let out_dir = tmp.path().join("out");
     let daemon_toml = out_dir.join(&name).join("daemon.toml");
     // Once the run is under way: kill -9 the daemon started with this run's config.

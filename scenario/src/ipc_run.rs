@@ -364,6 +364,7 @@ pub fn run_ipc(s: &Scenario, o: &IpcRunOptions) -> anyhow::Result<IpcRun> {
     let daemon_status = stop(&mut daemon, Duration::from_secs(2))?;
     let plant_status = plant.stop(Duration::from_secs(2))?;
     writer.finish()?;
+    drop(tel_in);
     drop(node);
     if !rtarm_ipc::cleanup_domain(&o.ipc)? {
         tracing::warn!("other iceoryx2 nodes are alive in this domain; its management segment is left in place");
