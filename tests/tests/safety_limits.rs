@@ -67,3 +67,23 @@ fn joint_guard_trips_at_the_limit_and_the_torque_ramps_to_zero_under_the_rate_li
     }
     assert_eq!(frames.last().unwrap().tau, [0.0; 3]);
 }
+
+/// Configs that disagree (issue 12): a plant at 500 Hz against a controller at
+/// 1 kHz is a named fault (plant time would run twice as fast), not a silent run.
+#[test]
+fn a_plant_at_another_rate_is_a_named_fault_and_both_runs_fail() {
+    let d = Domain::new("rate_mismatch");
+    let o = ipc_options(&d, Pacing::Fast);
+    let s = paper_scenario(Some(1.999));
+    let dc = daemon_config(&s, &o);
+    let mut pc = plant_config(&s, &o);
+    pc.rate_hz = 500.0;
+    let r = record_run(&d, &dc, &pc, &[]);
+    assert_eq!(r.daemon.code(), Some(2), "daemon:\n{}", r.daemon_log);
+    let want = "rtarm-daemon: fault 11 (plant period differs from the controller's) at state 50: safe command sent; \
+                the plant's states advance by 0.002000 s per state";
+    assert!(r.daemon_log.contains(want), "expected {want:?} in:\n{}", r.daemon_log);
+    assert_eq!(r.plant.code(), Some(2), "plant:\n{}", r.plant_log);
+    let last = r.frames.last().unwrap();
+    assert_eq!((last.fault, last.state_seq), (fault_code::RATE_MISMATCH, 50));
+}
