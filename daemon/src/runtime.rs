@@ -482,6 +482,10 @@ impl Daemon<'_> {
                     self.sup.on_arm_hold();
                     refused = Some(r);
                 }
+            } else {
+                // Still holding: the plant applied its safe torque meanwhile, so the
+                // hold's torque ramps up again from zero under the rate limit.
+                self.tick.set_safe();
             }
         }
 
