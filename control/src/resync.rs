@@ -249,10 +249,6 @@ impl Blend {
     pub fn duration_s(&self) -> f64 {
         self.duration_s
     }
-
-    pub fn start_s(&self) -> f64 {
-        self.t_start_s
-    }
 }
 
 /// Checks the path ahead of a re-sync at `t_r` (run time, path time `t_r - t0`):

@@ -33,9 +33,4 @@ impl Trajectory {
     pub fn start(&self) -> VecM {
         self.start
     }
-
-    /// 2 pi / min(w): one period of the path's slowest component, s.
-    pub fn slowest_period_s(&self) -> f64 {
-        std::f64::consts::TAU / self.w.iter().copied().fold(f64::INFINITY, f64::min)
-    }
 }

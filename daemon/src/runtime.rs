@@ -17,7 +17,7 @@ use crate::telemetry::{arm_state, Counters, TelemetryBuilder, TickTiming};
 use iceoryx2::prelude::BackpressureStrategy;
 use crate::checkpoint::RunPoint;
 use rtarm_control::safety::GuardTrip;
-use rtarm_control::{ControlFault, ControllerConfig, ResyncRefusal, Tick, TickOutput};
+use rtarm_control::{ControlFault, ResyncRefusal, Tick, TickOutput};
 use rtarm_model::VecN;
 use rtarm_ipc::{clock, shutdown, Inbox, Node, OverrunPolicy, Outbox, Pacing, PubSubSettings, Received};
 use rtarm_protocol::{
@@ -150,7 +150,6 @@ pub fn run(cfg: &DaemonConfig) -> Result<DaemonReport, DaemonError> {
         period_ns,
         telemetry_subscribers: io.tel_out.subscribers(),
         io,
-        live_cfg: cfg.controller,
         tick,
         sup: Supervisor::new(id, cfg.on_plant_shutdown, cfg.controller.period_s(), &first),
         builder: TelemetryBuilder { instance_id: id, period_s: cfg.controller.period_s(), rt_flags: rt.flags, rt_priority: rt.priority },
@@ -257,9 +256,6 @@ struct Daemon<'a> {
     period_ns: u64,
     io: Io,
     telemetry_subscribers: usize,
-    /// The controller's config as it runs: the gains change with accepted live
-    /// changes, and a re-sync builds the fresh control law from this copy.
-    live_cfg: ControllerConfig,
     tick: Tick,
     sup: Supervisor,
     builder: TelemetryBuilder,
@@ -444,7 +440,7 @@ impl Daemon<'_> {
             fault_count: self.sup.faults(),
             resyncs: self.sup.resyncs(),
             param_revision: self.io.params.revision(),
-            gains: gains_array(&self.live_cfg.gains),
+            gains: gains_array(&self.tick.controller().config().gains),
         }
     }
 
@@ -651,11 +647,11 @@ impl Daemon<'_> {
     /// Answers at most one parameter request; an accepted change applies from
     /// control tick `next_tick`.
     fn serve_params(&mut self, next_tick: u64) {
-        let mut gains = self.live_cfg.gains;
+        // The gains in effect are the law's own (a re-sync keeps the law).
+        let mut gains = self.tick.controller().config().gains;
         match self.io.params.poll(&mut gains, next_tick) {
             Polled::Nothing | Polled::Read => {}
             Polled::Changed { from, to, revision } => {
-                self.live_cfg.gains = gains;
                 self.tick.controller_mut().set_gains(gains);
                 tracing::info!(revision, from = ?from, to = ?to, from_tick = next_tick, "gains changed by a live request");
             }

@@ -42,18 +42,9 @@ pub enum DomainError {
     RootCreate { path: PathBuf, reason: String },
 }
 
-/// The root directory and file prefix of `cfg`'s iceoryx2 domain.
-fn root_and_prefix(cfg: &IpcConfig) -> Result<(PathBuf, String), crate::IpcError> {
-    use iceoryx2::prelude::*;
-    let config = crate::iceoryx2_config(cfg)?;
-    let root = PathBuf::from(config.global.root_path().to_string());
-    let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
-    Ok((root, prefix))
-}
-
 /// Checks the domain of `cfg` (module docs).
 pub fn check(cfg: &IpcConfig) -> Result<(), crate::IpcError> {
-    let (root, prefix) = root_and_prefix(cfg)?;
+    let (root, prefix) = crate::ports::root_and_prefix(&crate::iceoryx2_config(cfg)?);
     check_paths(&root, Path::new("/dev/shm"), &prefix, nix::unistd::geteuid().as_raw()).map_err(crate::IpcError::Domain)
 }
 

@@ -11,7 +11,6 @@
 //! holder removes its own on a clean exit.
 
 use crate::IpcConfig;
-use iceoryx2::prelude::*;
 use nix::fcntl::{Flock, FlockArg};
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
@@ -47,9 +46,7 @@ pub const LOCK_SUFFIX: &str = ".lock";
 
 /// The lock file of `role` on the instance of `cfg`.
 pub fn lock_path(cfg: &IpcConfig, role: &str) -> Result<PathBuf, crate::IpcError> {
-    let config = crate::iceoryx2_config(cfg)?;
-    let root = PathBuf::from(config.global.root_path().to_string());
-    let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
+    let (root, prefix) = crate::ports::root_and_prefix(&crate::iceoryx2_config(cfg)?);
     Ok(root.join(format!("rtarm.{prefix}{}.{role}{LOCK_SUFFIX}", cfg.instance)))
 }
 

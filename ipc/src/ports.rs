@@ -64,6 +64,12 @@ pub fn iceoryx2_config(cfg: &IpcConfig) -> Result<Config, IpcError> {
     Ok(config)
 }
 
+/// The root directory and the file prefix of an iceoryx2 configuration.
+pub fn root_and_prefix(config: &Config) -> (std::path::PathBuf, String) {
+    let root = std::path::PathBuf::from(config.global.root_path().to_string());
+    (root, String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned())
+}
+
 /// Creates this process's node: the domain checked first
 /// ([`crate::domain_check`]), explicit configuration, iceoryx2's signal
 /// handling disabled (the process owns SIGINT/SIGTERM, see [`crate::shutdown`]),
@@ -99,7 +105,7 @@ pub fn open_node(cfg: &IpcConfig, name: &str) -> Result<Node, IpcError> {
 /// user can write anything of the domain (docs/protocol.md, Security).
 fn restrict_global_segment(config: &Config) {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
+    let (_, prefix) = root_and_prefix(config);
     let Ok(entries) = std::fs::read_dir("/dev/shm") else { return };
     let me = nix::unistd::geteuid().as_raw();
     for e in entries.flatten() {
@@ -525,7 +531,7 @@ pub fn cleanup_domain(cfg: &IpcConfig) -> Result<bool, IpcError> {
         let _ = view.try_remove_stale_resources();
     }
     // The instance lock files of processes that are gone (crate::instance_lock).
-    crate::instance_lock::remove_stale(std::path::Path::new(&config.global.root_path().to_string()));
+    crate::instance_lock::remove_stale(&root_and_prefix(&config).0);
     if alive > 0 {
         return Ok(false);
     }
