@@ -131,9 +131,12 @@ fn a_2_s_plant_stall_at_20_s_resumes_the_path_inside_the_limits() {
     assert!(frames.iter().any(|f| f.fault == fault_code::PEER_TIMEOUT), "the stall was detected\n{l}");
     check_run(&frames, &s, &l);
     // The law's part of the re-sync tick is allocation-free (scenario/tests/no_alloc.rs);
-    // what the daemon's loop allocates in that iteration is reported here (a tick's
+    // the daemon's loop iteration of the re-sync allocates what every steady-state tick
+    // does (tests/tests/realtime.rs, docs/realtime.md): one 48-byte block per iceoryx2 0.10
+    // send, command and telemetry, and nothing for the re-sync itself. A tick's
     // `heap_allocations` counts from the wake-up before it, so the next tick's is the
-    // re-sync iteration's). Measured: 2; their source in the loop is not found yet.
+    // re-sync iteration's, and the re-sync tick's own is the stalled iteration before it
+    // (the safe command alone).
     let k = frames.iter().position(|f| f.flags & telemetry_flags::RESYNC != 0).unwrap();
     let (r, next) = (&frames[k], &frames[k + 1]);
     eprintln!(
@@ -142,6 +145,8 @@ fn a_2_s_plant_stall_at_20_s_resumes_the_path_inside_the_limits() {
         r.heap_allocations,
         next.heap_allocations
     );
+    assert_eq!(next.heap_allocations, 2, "the re-sync iteration allocates only the two sends' blocks");
+    assert_eq!(r.heap_allocations, 1, "the iteration before (a timeout: the safe command) allocates one block");
     assert!(l.contains("resuming the path"), "{l}");
     assert!(ds.success() && ps.success(), "daemon {ds}, plant {ps}\n{l}");
     drop((tel, node, daemon, plant));
