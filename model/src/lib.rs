@@ -12,11 +12,13 @@
 // `!(a > b)` is used on purpose: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod chain;
 pub mod dynamics;
 pub mod exact;
 pub mod kinematics;
 pub mod params;
 pub mod subtask;
+pub mod urdf;
 
 pub use dynamics::{Basis, Dynamics};
 pub use kinematics::{ArmGeometry, Kinematics};
