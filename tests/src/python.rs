@@ -2,9 +2,11 @@
 //! (`drivers/python/rtarm_plant.py`) as a process.
 //!
 //! [`python`] returns an interpreter that has `drivers/python/requirements.txt`
+//! (the driver's packages) and `tests/python/requirements.txt` (the tests' own:
+//! Pinocchio and example-robot-data for `tests/tests/model_pinocchio.rs`)
 //! installed: a venv under the workspace's target directory
 //! (`<target>/python-venv`), built once with `python3 -m venv` and `pip install
-//! -r` and reused afterwards (rebuilt when requirements.txt changes). Test
+//! -r` and reused afterwards (rebuilt when either requirements file changes). Test
 //! processes and threads that ask at the same time are serialised by a lock file
 //! (`flock`); the venv is built in a temporary directory and renamed into place,
 //! so a half-built one is never used. A failure (no python3, no venv module, pip
@@ -44,6 +46,11 @@ pub fn target_dir() -> PathBuf {
         }
     }
     std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace_root().join("target"))
+}
+
+/// `tests/python/requirements.txt`: what the tests need beyond the driver.
+pub fn test_requirements() -> PathBuf {
+    workspace_root().join("tests/python/requirements.txt")
 }
 
 /// The interpreter of the test venv, built on first use (see the module docs).
@@ -94,7 +101,8 @@ impl FileLock {
 const MARKER: &str = "rtarm-requirements.txt";
 
 fn ensure_venv(target: &Path) -> Result<PathBuf, String> {
-    let reqs = std::fs::read_to_string(requirements()).map_err(|e| format!("cannot read {}: {e}", requirements().display()))?;
+    let read = |p: PathBuf| std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()));
+    let reqs = read(requirements())? + &read(test_requirements())?;
     std::fs::create_dir_all(target).map_err(|e| format!("cannot create {}: {e}", target.display()))?;
     let venv = target.join("python-venv");
     let interpreter = venv.join("bin/python");
@@ -111,10 +119,12 @@ fn ensure_venv(target: &Path) -> Result<PathBuf, String> {
     })?;
     log += &run(Command::new(tmp.join("bin/python"))
         .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-r"])
-        .arg(requirements()))?;
+        .arg(requirements())
+        .arg("-r")
+        .arg(test_requirements()))?;
     // The environment must do what the tests need: import the binding and the driver.
     let check = format!(
-        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant; print('iceoryx2 and rtarm_plant import')",
+        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant, pinocchio; print('iceoryx2, rtarm_plant and pinocchio import')",
         driver_script().parent().unwrap().display().to_string()
     );
     log += &run(Command::new(tmp.join("bin/python")).env("PYTHONDONTWRITEBYTECODE", "1").arg("-c").arg(&check))?;
