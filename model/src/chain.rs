@@ -1,6 +1,7 @@
 //! A serial chain of rigid bodies with revolute or prismatic joints, up to
 //! [`MAX_JOINTS`] of them: forward kinematics, inverse dynamics (RNEA), the
-//! mass matrix (CRBA), gravity, Coriolis/centrifugal torque, the position
+//! mass matrix (CRBA), gravity, Coriolis/centrifugal torque and a Coriolis
+//! matrix with `Mdot - 2C` skew-symmetric, the position
 //! Jacobian of a task point and `J_dot qd`, and the torque regressor in the 10
 //! standard inertial parameters per link plus one viscous coefficient per joint.
 //!
@@ -449,6 +450,49 @@ impl Chain {
             }
         }
         m
+    }
+
+    /// A Coriolis matrix: `C(q, qd) qd = coriolis_torque(q, qd)` and
+    /// `Mdot - 2 C` skew-symmetric. With the bodies' world-frame (base-frame)
+    /// spatial inertias `I_i`, velocities `v_i` and joint axes
+    /// `s_k = X_{0<-k} S_k` (`s_k' = v_k x s_k`), `C = sum_i J_i^T (I_i J_i' +
+    /// (v_i x*) I_i J_i)` where J_i holds s_1..s_i (Garofalo, Ott, Albu-Schaeffer,
+    /// ICRA 2013, written in Featherstone's notation). Then `Mdot - 2C =
+    /// sum (J'^T I J - J^T I J') + J^T (crm^T I - I crm) J`, skew-symmetric because
+    /// `Idot = v x* I - I v x` in world coordinates. So
+    /// `C_jk = s_j^T (Ic_m s_k' + Bc_m s_k)`, m = max(j, k), with the composites
+    /// `Ic_m = sum_{i>=m} I_i`, `Bc_m = sum_{i>=m} (v_i x*) I_i`.
+    pub fn coriolis_matrix(&self, q: &JVec, qd: &JVec) -> JMat {
+        let n = self.n();
+        let fk = self.forward_kinematics(q);
+        let mut s = [Vector6::zeros(); MAX_JOINTS];
+        let mut sd = [Vector6::zeros(); MAX_JOINTS];
+        let mut ic = [Matrix6::zeros(); MAX_JOINTS];
+        let mut bc = [Matrix6::zeros(); MAX_JOINTS];
+        let mut v = Vector6::zeros();
+        for i in 0..n {
+            // X_{i<-0} maps base to body coordinates; its inverse body to base.
+            let to_body = motion_transform(&fk[i]);
+            let to_base = motion_transform(&fk[i].inverse());
+            s[i] = to_base * self.subspace(i);
+            v += s[i] * qd[i];
+            sd[i] = crm(&v) * s[i];
+            ic[i] = to_body.transpose() * self.spatial_inertia[i] * to_body;
+            bc[i] = crf(&v) * ic[i];
+        }
+        for i in (1..n).rev() {
+            let (a, b) = (ic[i], bc[i]);
+            ic[i - 1] += a;
+            bc[i - 1] += b;
+        }
+        let mut c = JMat::zeros();
+        for j in 0..n {
+            for k in 0..n {
+                let m = j.max(k);
+                c[(j, k)] = s[j].dot(&(ic[m] * sd[k] + bc[m] * s[k]));
+            }
+        }
+        c
     }
 
     /// Position (base frame) of the point `offset` given in the tip link's frame.

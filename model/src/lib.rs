@@ -8,6 +8,10 @@
 //! the controller.
 //!
 //! Where `controller-notes.md` corrects the printed paper, the comment says so.
+//!
+//! The general serial arm (issue 14) is [`chain`] (the rigid-body algorithms,
+//! fixed capacity, allocation-free) read from a URDF by [`urdf`] (parsing
+//! allocates; it runs once, at configuration). docs/model.md has the conventions.
 
 // `!(a > b)` is used on purpose: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

@@ -1,6 +1,7 @@
 //! Reading a serial [`Chain`] from a URDF robot description (issue 14).
 //!
-//! [`chain_from_urdf_str`] (and [`chain_from_urdf_file`]) parse the document with
+//! [`chain_from_urdf_str`] parses the document (the caller reads the file: this
+//! crate does no I/O) with
 //! `urdf-rs`, walk from the tip link up through the parent joints to the base
 //! link, and build one body per moving joint:
 //!
@@ -33,8 +34,6 @@ use std::collections::HashMap;
 /// Why a URDF could not give a chain.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum UrdfError {
-    #[error("cannot read {path}: {reason}")]
-    Io { path: String, reason: String },
     #[error("the URDF does not parse: {0}")]
     Parse(String),
     #[error("{role} link \"{name}\" is not a <link> of the robot")]
@@ -63,13 +62,6 @@ pub enum UrdfError {
     BadLimits { joint: String, lower: f64, upper: f64 },
     #[error("joint \"{joint}\": <dynamics damping=\"{value}\"> is negative: viscous damping must be >= 0")]
     NegativeDamping { joint: String, value: f64 },
-}
-
-/// Reads `path` and extracts the chain from `base` to `tip` (see the module docs).
-pub fn chain_from_urdf_file(path: impl AsRef<std::path::Path>, base: &str, tip: &str) -> Result<Chain, UrdfError> {
-    let p = path.as_ref();
-    let text = std::fs::read_to_string(p).map_err(|e| UrdfError::Io { path: p.display().to_string(), reason: e.to_string() })?;
-    chain_from_urdf_str(&text, base, tip)
 }
 
 /// Parses a URDF document and extracts the chain from `base` to `tip`.

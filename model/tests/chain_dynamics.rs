@@ -5,11 +5,11 @@
 
 use nalgebra::{DMatrix, Vector3};
 use rtarm_model::chain::{Chain, JVec, MAX_JOINTS};
-use rtarm_model::urdf::{chain_from_urdf_file, chain_from_urdf_str};
+use rtarm_model::urdf::chain_from_urdf_str;
 
 fn panda() -> Chain {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/robots/panda.urdf");
-    chain_from_urdf_file(path, "panda_link0", "panda_hand").unwrap()
+    chain_from_urdf_str(&std::fs::read_to_string(path).unwrap(), "panda_link0", "panda_hand").unwrap()
 }
 
 /// A 3-joint chain: revolute about y, prismatic along a slanted axis, continuous
@@ -80,6 +80,14 @@ fn check_chain(c: &Chain, seed: u64) {
         for i in n..MAX_JOINTS {
             assert!(m.row(i).norm() == 0.0 && m.column(i).norm() == 0.0);
         }
+        // C qd = Coriolis torque; Mdot - 2C skew (Mdot by a central difference along qd).
+        let cm = c.coriolis_matrix(&q, &qd);
+        let cq = c.coriolis_torque(&q, &qd);
+        assert!(rel((cm * qd - cq).norm(), cq.norm()) < 1e-12, "C qd {} vs {cq}", cm * qd);
+        let hm = 1e-6;
+        let mdot = (c.mass_matrix(&(q + qd * hm)) - c.mass_matrix(&(q - qd * hm))) / (2.0 * hm);
+        let n_skew = mdot - 2.0 * cm;
+        assert!(rel((n_skew + n_skew.transpose()).norm(), mdot.norm()) < 1e-7, "Mdot - 2C not skew: {n_skew}");
         // Y pi = RNEA + D qd.
         let y = c.regressor(&q, &qd, &qdd);
         let id = c.inverse_dynamics(&q, &qd, &qdd);

@@ -7,7 +7,8 @@ links and joints on the path from BASE to TIP (what rtarm_model::urdf reads:
 side branches such as the fingers are dropped), builds the Pinocchio model from
 that, and prints one JSON document: the URDF's path, the model's dynamic
 parameters per joint, and for COUNT random states (q, v, a) rnea, crba (full
-symmetric), the generalised gravity, the Coriolis/centrifugal torque, the
+symmetric), the generalised gravity, the Coriolis/centrifugal torque and
+computeCoriolisMatrix, the
 position Jacobian (LOCAL_WORLD_ALIGNED, 3 rows) of the point OFFSET in TIP's
 frame, its classical acceleration at a = 0 (= J_dot v) and
 computeJointTorqueRegressor. Gravity is Pinocchio's default (0, 0, -9.81).
@@ -70,13 +71,14 @@ def main():
         m = np.triu(m) + np.triu(m, 1).T
         g = pin.computeGeneralizedGravity(model, data, q).copy()
         c = pin.nonLinearEffects(model, data, q, v).copy() - g
+        cmat = pin.computeCoriolisMatrix(model, data, q, v).copy()
         jac = pin.computeFrameJacobian(model, data, q, task, pin.LOCAL_WORLD_ALIGNED)[:3, :].copy()
         pin.forwardKinematics(model, data, q, v, np.zeros(n))
         pin.updateFramePlacements(model, data)
         jdot_v = pin.getFrameClassicalAcceleration(model, data, task, pin.LOCAL_WORLD_ALIGNED).linear.copy()
         y = pin.computeJointTorqueRegressor(model, data, q, v, a).copy()
         states.append({k: np.asarray(x).tolist() for k, x in
-                       dict(q=q, v=v, a=a, rnea=tau, crba=m, gravity=g, coriolis=c, jacobian=jac,
+                       dict(q=q, v=v, a=a, rnea=tau, crba=m, gravity=g, coriolis=c, coriolis_matrix=cmat, jacobian=jac,
                             jdot_v=jdot_v, regressor=y).items()})
     params = [model.inertias[i].toDynamicParameters().tolist() for i in range(1, model.njoints)]
     print(json.dumps({"urdf": path, "nv": n, "joint_names": list(model.names)[1:], "params": params, "states": states}))

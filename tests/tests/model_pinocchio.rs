@@ -3,8 +3,8 @@
 //! `panda_link0`, tip `panda_hand` (7 revolute joints; link8 and the hand merged
 //! through fixed joints; the fingers, a side branch, dropped on both sides).
 //! Compared at random states: RNEA, the mass matrix, gravity, the Coriolis
-//! torque, the position Jacobian of a task point, J_dot qd, the dynamic
-//! parameters and the torque regressor. Relative deviation of each quantity:
+//! torque and matrix (computeCoriolisMatrix), the position Jacobian of a task
+//! point, J_dot qd, the dynamic parameters and the torque regressor. Relative deviation of each quantity:
 //! `max|ours - pinocchio| / max|pinocchio|` over its entries, the largest over
 //! the states; must stay below 1e-9.
 //!
@@ -13,7 +13,7 @@
 
 use nalgebra::Vector3;
 use rtarm_model::chain::{Chain, JVec, LINK_PARAMS, MAX_JOINTS};
-use rtarm_model::urdf::chain_from_urdf_file;
+use rtarm_model::urdf::chain_from_urdf_str;
 use rtarm_system_tests::python::{python, workspace_root};
 use serde_json::Value;
 use std::process::Command;
@@ -92,9 +92,10 @@ fn panda_chain_matches_pinocchio() {
     let r = reference(20261218, 12);
     let urdf = r["urdf"].as_str().unwrap();
     // The copy in deploy/robots (used by model/tests without a venv) is this file.
-    let ours_copy = std::fs::read(workspace_root().join("deploy/robots/panda.urdf")).unwrap();
-    assert!(ours_copy == std::fs::read(urdf).unwrap(), "deploy/robots/panda.urdf differs from {urdf}");
-    let chain: Chain = chain_from_urdf_file(urdf, BASE, TIP).unwrap();
+    let text = std::fs::read_to_string(urdf).unwrap_or_else(|e| panic!("cannot read {urdf}: {e}"));
+    let ours_copy = std::fs::read_to_string(workspace_root().join("deploy/robots/panda.urdf")).unwrap();
+    assert!(ours_copy == text, "deploy/robots/panda.urdf differs from {urdf}");
+    let chain: Chain = chain_from_urdf_str(&text, BASE, TIP).unwrap();
     let n = chain.n();
     assert_eq!(n as u64, r["nv"].as_u64().unwrap());
     let names: Vec<&str> = r["joint_names"].as_array().unwrap().iter().map(|x| x.as_str().unwrap()).collect();
@@ -109,8 +110,8 @@ fn panda_chain_matches_pinocchio() {
     );
 
     let off = Vector3::from(OFFSET);
-    let mut worst = [0.0f64; 8];
-    let labels = ["rnea", "crba", "gravity", "coriolis", "jacobian", "jdot_qd", "regressor", "Y*pi"];
+    let mut worst = [0.0f64; 9];
+    let labels = ["rnea", "crba", "gravity", "coriolis", "jacobian", "jdot_qd", "regressor", "Y*pi", "C - C_pin: skew, nulls qd"];
     for s in r["states"].as_array().unwrap() {
         let (q, qd, qdd) = (jvec(&vec_of(&s["q"])), jvec(&vec_of(&s["v"])), jvec(&vec_of(&s["a"])));
         let tau = chain.rnea(&q, &qd, &qdd);
@@ -120,7 +121,9 @@ fn panda_chain_matches_pinocchio() {
         let jac = chain.point_jacobian(&q, &off);
         let jdot = chain.point_jdot_qd(&q, &qd, &off);
         let y = chain.regressor(&q, &qd, &qdd);
+        let cm = chain.coriolis_matrix(&q, &qd);
         let (pm, pj, py) = (mat_of(&s["crba"]), mat_of(&s["jacobian"]), mat_of(&s["regressor"]));
+        let pc = mat_of(&s["coriolis_matrix"]);
         let devs = [
             rel_dev((0..n).map(|i| tau[i]), vec_of(&s["rnea"])),
             rel_dev((0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|(i, j)| m[(i, j)]), pm.iter().flatten().copied()),
@@ -138,6 +141,16 @@ fn panda_chain_matches_pinocchio() {
                 (0..n).map(|i| (y * chain.params())[i]),
                 vec_of(&s["rnea"]).iter().enumerate().map(|(i, t)| t + chain.damping()[i] * qd[i]).collect::<Vec<_>>(),
             ),
+            // A Coriolis matrix is not unique: two with `Mdot - 2C` skew differ by a
+            // skew-symmetric D with D qd = 0. Deviation: of (C_ours - C_pin) from its
+            // skew part, and of (C_ours - C_pin) qd from 0, relative to max|C_pin|.
+            {
+                let d = |i: usize, j: usize| cm[(i, j)] - pc[i][j];
+                let sym = (0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|(i, j)| 0.5 * (d(i, j) + d(j, i)));
+                let dq = (0..n).map(|i| (0..n).map(|j| d(i, j) * qd[j]).sum::<f64>());
+                let scale = pc.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs()));
+                sym.chain(dq).fold(0.0f64, |a, b| a.max(b.abs())) / scale
+            },
         ];
         for (w, d) in worst.iter_mut().zip(devs) {
             *w = w.max(d);
@@ -148,9 +161,9 @@ fn panda_chain_matches_pinocchio() {
         }
     }
     eprintln!("max relative deviation from Pinocchio over {} states:", r["states"].as_array().unwrap().len());
-    eprintln!("  params    {dev_params:.3e}");
+    eprintln!("  {:<28} {dev_params:.3e}", "params");
     for (l, w) in labels.iter().zip(worst) {
-        eprintln!("  {l:<9} {w:.3e}");
+        eprintln!("  {l:<28} {w:.3e}");
     }
     assert!(dev_params < TOL, "parameters deviate by {dev_params:e}");
     for (l, w) in labels.iter().zip(worst) {
