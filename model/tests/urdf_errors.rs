@@ -86,7 +86,7 @@ fn tip_not_below_base() {
 
 #[test]
 fn unsupported_joint_types_on_the_path() {
-    for kind in ["floating", "planar"] {
+    for kind in ["floating", "planar", "spherical"] {
         let m = err(&two_link(GOOD_INERTIAL, kind, ""), "base", "l2");
         assert_names(&m, &["joint \"j2\"", &format!("type=\"{kind}\""), "only revolute, continuous, prismatic and fixed"]);
     }
@@ -201,4 +201,18 @@ fn fixed_joint_merging_keeps_mass_com_and_inertia() {
     // The tip offset composes both fixed joints.
     let f2 = Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.1), UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0));
     assert!((c.tip_offset().to_homogeneous() - (f1 * f2).to_homogeneous()).norm() < 1e-15);
+}
+
+#[test]
+fn more_than_max_joints() {
+    let n = rtarm_model::chain::MAX_JOINTS + 1;
+    let mut u = String::from(r#"<robot name="long">"#);
+    u += &link("l0", GOOD_INERTIAL);
+    for i in 1..=n {
+        u += &link(&format!("l{i}"), GOOD_INERTIAL);
+        u += &joint(&format!("j{i}"), "revolute", &format!("l{}", i - 1), &format!("l{i}"), LIMIT);
+    }
+    u += "</robot>";
+    assert_names(&err(&u, "l0", &format!("l{n}")), &["13 moving joints", "MAX_JOINTS = 12"]);
+    assert_eq!(chain_from_urdf_str(&u, "l1", &format!("l{n}")).unwrap().n(), 12);
 }
