@@ -29,7 +29,7 @@
 
 use crate::chain::{Chain, ChainJoint, JointKind, RigidInertia, MAX_JOINTS};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 /// Why a URDF could not give a chain.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -58,6 +58,8 @@ pub enum UrdfError {
     NonFinite { element: String, attribute: &'static str, value: f64 },
     #[error("joint \"{joint}\": <axis xyz=\"{x} {y} {z}\"> has zero length: a joint axis must be a nonzero vector")]
     ZeroAxis { joint: String, x: f64, y: f64, z: f64 },
+    #[error("joint \"{joint}\" of type=\"{kind}\" has no <limit>: a revolute or prismatic joint needs one (use type=\"continuous\" for an unlimited rotation)")]
+    MissingLimit { joint: String, kind: &'static str },
     #[error("joint \"{joint}\": <limit lower=\"{lower}\" upper=\"{upper}\">: lower must be <= upper")]
     BadLimits { joint: String, lower: f64, upper: f64 },
     #[error("joint \"{joint}\": <dynamics damping=\"{value}\"> is negative: viscous damping must be >= 0")]
@@ -67,9 +69,10 @@ pub enum UrdfError {
 /// Parses a URDF document and extracts the chain from `base` to `tip`.
 pub fn chain_from_urdf_str(text: &str, base: &str, tip: &str) -> Result<Chain, UrdfError> {
     let robot = urdf_rs::read_from_string(text).map_err(|e| UrdfError::Parse(e.to_string()))?;
-    // urdf-rs fills a missing <inertial> with zeros; whether the element is
-    // there is read from the XML itself.
-    let with_inertial = links_with_inertial(text)?;
+    // urdf-rs fills a missing <inertial> or <limit> with zeros; whether the
+    // element is there is read from the XML itself.
+    let present = present(text)?;
+    let with_inertial = &present.inertial;
     let links: HashMap<&str, &urdf_rs::Link> = robot.links.iter().map(|l| (l.name.as_str(), l)).collect();
     for (role, name) in [("base", base), ("tip", tip)] {
         if !links.contains_key(name) {
@@ -128,10 +131,10 @@ pub fn chain_from_urdf_str(text: &str, base: &str, tip: &str) -> Result<Chain, U
                 pending *= origin;
                 // Links fixed to the base are part of the immobile base.
                 if let Some(body) = joints.last_mut() {
-                    let inertia = link_inertia(child, &with_inertial)?;
+                    let inertia = link_inertia(child, with_inertial)?;
                     body.inertia = body.inertia.combined(&inertia.transformed(&pending));
-                } else if with_inertial.contains_key(child.name.as_str()) {
-                    link_inertia(child, &with_inertial)?;
+                } else if with_inertial.contains(child.name.as_str()) {
+                    link_inertia(child, with_inertial)?;
                 }
             }
             _ => {
@@ -148,6 +151,9 @@ pub fn chain_from_urdf_str(text: &str, base: &str, tip: &str) -> Result<Chain, U
                 let (lower, upper, effort, velocity) = if continuous {
                     (f64::NEG_INFINITY, f64::INFINITY, limit_or_inf(j.limit.effort), limit_or_inf(j.limit.velocity))
                 } else {
+                    if !present.limit.contains(j.name.as_str()) {
+                        return Err(UrdfError::MissingLimit { joint: j.name.clone(), kind: if kind == JointKind::Prismatic { "prismatic" } else { "revolute" } });
+                    }
                     let el = format!("joint \"{}\" <limit>", j.name);
                     // urdf-rs reads an absent bound of URDF >= 1.2 as an infinity.
                     for (v, attr) in [(j.limit.lower, "lower"), (j.limit.upper, "upper")] {
@@ -181,7 +187,7 @@ pub fn chain_from_urdf_str(text: &str, base: &str, tip: &str) -> Result<Chain, U
                     effort,
                     velocity,
                     damping,
-                    inertia: link_inertia(child, &with_inertial)?,
+                    inertia: link_inertia(child, with_inertial)?,
                 });
                 pending = Isometry3::identity();
             }
@@ -219,19 +225,27 @@ fn pose(element: &str, p: &urdf_rs::Pose) -> Result<Isometry3<f64>, UrdfError> {
     Ok(Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya)))
 }
 
-/// Names of the links that have an `<inertial>` child element.
-fn links_with_inertial(text: &str) -> Result<HashMap<String, ()>, UrdfError> {
+/// What urdf-rs's defaults hide: which links have an `<inertial>` child and
+/// which joints a `<limit>` child.
+struct Present {
+    inertial: HashSet<String>,
+    limit: HashSet<String>,
+}
+
+fn present(text: &str) -> Result<Present, UrdfError> {
     let root: xml::Element = text.parse().map_err(|e: xml::BuilderError| UrdfError::Parse(e.to_string()))?;
-    Ok(root
-        .get_children("link", None)
-        .filter(|l| l.get_child("inertial", None).is_some())
-        .filter_map(|l| l.get_attribute("name", None).map(|n| (n.to_string(), ())))
-        .collect())
+    let names = |tag: &str, child: &str| -> HashSet<String> {
+        root.get_children(tag, None)
+            .filter(|l| l.get_child(child, None).is_some())
+            .filter_map(|l| l.get_attribute("name", None).map(str::to_string))
+            .collect()
+    };
+    Ok(Present { inertial: names("link", "inertial"), limit: names("joint", "limit") })
 }
 
 /// The link's inertia in its own frame, checked (see the module docs).
-fn link_inertia(link: &urdf_rs::Link, with_inertial: &HashMap<String, ()>) -> Result<RigidInertia, UrdfError> {
-    if !with_inertial.contains_key(link.name.as_str()) {
+fn link_inertia(link: &urdf_rs::Link, with_inertial: &HashSet<String>) -> Result<RigidInertia, UrdfError> {
+    if !with_inertial.contains(link.name.as_str()) {
         return Err(UrdfError::MissingInertial { link: link.name.clone() });
     }
     let inl = &link.inertial;

@@ -132,9 +132,13 @@ fn non_finite_numbers() {
 }
 
 #[test]
-fn zero_axis_bad_limits_negative_damping() {
+fn zero_axis_missing_or_bad_limits_negative_damping() {
     let u = two_link(GOOD_INERTIAL, "revolute", LIMIT).replace(r#"<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="2"/></joint></robot>"#, r#"<axis xyz="0 0 0"/><limit lower="-1" upper="1" effort="10" velocity="2"/></joint></robot>"#);
     assert_names(&err(&u, "base", "l2"), &["joint \"j2\"", "<axis xyz=\"0 0 0\">", "nonzero"]);
+    let u = two_link(GOOD_INERTIAL, "revolute", "");
+    assert_names(&err(&u, "base", "l2"), &["joint \"j2\"", "type=\"revolute\"", "no <limit>", "needs one"]);
+    let u = two_link(GOOD_INERTIAL, "prismatic", "");
+    assert_names(&err(&u, "base", "l2"), &["joint \"j2\"", "type=\"prismatic\"", "no <limit>"]);
     let u = two_link(GOOD_INERTIAL, "revolute", r#"<limit lower="1" upper="-1" effort="10" velocity="2"/>"#);
     assert_names(&err(&u, "base", "l2"), &["joint \"j2\"", "lower=\"1\" upper=\"-1\"", "lower must be <= upper"]);
     let u = two_link(GOOD_INERTIAL, "revolute", &format!(r#"{LIMIT}<dynamics damping="-0.1"/>"#));
