@@ -522,10 +522,9 @@ impl Chain {
 
     /// `J_dot(q, qd) qd` of [`Self::point_jacobian`]: the point's acceleration
     /// (base frame) when qdd = 0, without gravity. From the forward pass with
-    /// qdd = 0: the classical acceleration of a point r in body frame n is
-    /// `a + alpha x r + omega x (v + omega x r)`... written as
-    /// `a_O + omega x v_O + alpha x r + omega x (omega x r)` with (alpha, a_O)
-    /// the spatial acceleration and (omega, v_O) the spatial velocity
+    /// qdd = 0: the classical acceleration of the body point r (body n's frame) is
+    /// `a_O + omega x v_O + alpha x r + omega x (omega x r)`, with (alpha, a_O)
+    /// the spatial acceleration and (omega, v_O) the spatial velocity of body n
     /// (RBDA Section 2.11, classical vs spatial acceleration).
     pub fn point_jdot_qd(&self, q: &JVec, qd: &JVec, offset: &Vector3<f64>) -> Vector3<f64> {
         let n = self.n();
