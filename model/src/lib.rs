@@ -8,15 +8,21 @@
 //! the controller.
 //!
 //! Where `controller-notes.md` corrects the printed paper, the comment says so.
+//!
+//! The general serial arm (issue 14) is [`chain`] (the rigid-body algorithms,
+//! fixed capacity, allocation-free) read from a URDF by [`urdf`] (parsing
+//! allocates; it runs once, at configuration). docs/model.md has the conventions.
 
 // `!(a > b)` is used on purpose: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod chain;
 pub mod dynamics;
 pub mod exact;
 pub mod kinematics;
 pub mod params;
 pub mod subtask;
+pub mod urdf;
 
 pub use dynamics::{Basis, Dynamics};
 pub use kinematics::{ArmGeometry, Kinematics};
