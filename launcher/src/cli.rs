@@ -58,14 +58,23 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
-    /// Export a telemetry log.
+    /// Export a telemetry log: as CSV, or as an MCAP recording with ROS 2 messages
+    /// (sensor_msgs/JointState and rtarm_msgs/Telemetry, CDR; docs/recording.md) for
+    /// Foxglove, PlotJuggler, Rerun or `ros2 bag`.
+    #[command(group(clap::ArgGroup::new("format").required(true).args(["csv", "mcap"])))]
     Export {
         /// Write CSV (one row per tick, header line first).
-        #[arg(long, required = true)]
+        #[arg(long)]
         csv: bool,
+        /// Write MCAP (needs --output).
+        #[arg(long, requires = "output")]
+        mcap: bool,
+        /// The instance name in the MCAP topics (/rtarm/<instance>/...).
+        #[arg(long, default_value = "rtarm", value_name = "NAME")]
+        instance: String,
         /// Telemetry log (telemetry.rtlog).
         log: PathBuf,
-        /// Output file (default: stdout).
+        /// Output file (CSV default: stdout).
         #[arg(short, long, value_name = "FILE")]
         output: Option<PathBuf>,
     },
@@ -241,7 +250,10 @@ pub fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Run(args) => run(args),
         Command::Plot { log, out, force } => plot_cmd(log, out.as_deref(), *force),
-        Command::Export { csv: _, log, output } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
+        Command::Export { mcap: true, instance, log, output: Some(out), .. } => {
+            rtarm_scenario::mcap_log::export_mcap(log, out, instance).map(|_| Outcome::Completed)
+        }
+        Command::Export { log, output, .. } => export_csv(log, output.as_deref()).map(|()| Outcome::Completed),
         Command::Bench(args) => bench(args),
         Command::Conformance(args) => return conformance_cmd(args),
         Command::Param(a) => param(a).map(|()| Outcome::Completed),
@@ -443,6 +455,13 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         contents.frames.len(),
         run.frames.len()
     );
+    // The same telemetry for the tools roboticists open (Foxglove, PlotJuggler, ros2 bag).
+    let mcap_path = opts.work_dir.join("telemetry.mcap");
+    let mut mcap = rtarm_scenario::mcap_log::McapWriter::create(&mcap_path, &contents.meta, &opts.ipc.instance)?;
+    for f in &contents.frames {
+        mcap.append(f).with_context(|| format!("cannot write {}", mcap_path.display()))?;
+    }
+    mcap.finish().with_context(|| format!("cannot finish {}", mcap_path.display()))?;
     let (_, mut trace) = trace_from_log(&contents)?;
     // The fault that ended the run: the stop record's (the FINAL frame), or a hold
     // or a guard trip the run ended in. Faults the controller recovered from
@@ -482,6 +501,7 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         daemon_exit: run.daemon_status.to_string(),
         plant_exit: run.plant_status.to_string(),
         telemetry_log: "telemetry.rtlog".to_string(),
+        telemetry_mcap: "telemetry.mcap".to_string(),
         plant_driver: opts.plant_cmd.clone().unwrap_or_else(|| "rtarm-plant-sim".to_string()),
         gains: summary::gains_in_effect(&run.frames),
     };

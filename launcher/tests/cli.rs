@@ -279,6 +279,22 @@ fn plot_and_export_read_the_telemetry_log() {
     let body = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(body.lines().count(), 2002, "header + 2001 ticks");
     assert!(body.lines().next().unwrap().starts_with("seq,state_seq,t_s,"));
+
+    // The run wrote its MCAP recording; `export --mcap` converts the log to the same messages.
+    let run_mcap = rtarm_scenario::mcap_log::read_mcap(&out_dir.join(&name).join("telemetry.mcap")).unwrap();
+    let mcap = tmp.path().join("t.mcap");
+    let out = rtarm(&["export".as_ref(), "--mcap".as_ref(), log.as_os_str(), "-o".as_ref(), mcap.as_os_str(), "--instance".as_ref(), "arm2".as_ref()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let exported = rtarm_scenario::mcap_log::read_mcap(&mcap).unwrap();
+    assert_eq!(exported.telemetry.len(), 2001);
+    assert_eq!(format!("{:?}", exported.telemetry), format!("{:?}", run_mcap.telemetry));
+    assert_eq!(exported.metadata["instance"], "arm2");
+    // MCAP needs a file; CSV and MCAP are exclusive.
+    let out = rtarm(&["export".as_ref(), "--mcap".as_ref(), log.as_os_str()]);
+    assert_eq!(out.status.code(), Some(64), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("--output"));
+    let out = rtarm(&["export".as_ref(), "--mcap".as_ref(), "--csv".as_ref(), log.as_os_str(), "-o".as_ref(), mcap.as_os_str()]);
+    assert_eq!(out.status.code(), Some(64));
 }
 
 #[test]

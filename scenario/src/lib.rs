@@ -7,7 +7,9 @@
 pub mod driver;
 pub mod ipc_run;
 pub mod log_trace;
+pub mod mcap_log;
 pub mod plot;
+pub mod ros2msg;
 pub mod runner;
 pub mod scenario;
 pub mod summary;

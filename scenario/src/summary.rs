@@ -202,6 +202,10 @@ pub struct IpcSummary {
     pub plant_exit: String,
     /// Telemetry log file (relative to the output directory).
     pub telemetry_log: String,
+    /// The same telemetry as an MCAP recording with ROS 2 messages (relative to the
+    /// output directory; docs/recording.md).
+    #[serde(default)]
+    pub telemetry_mcap: String,
     /// The plant: `rtarm-plant-sim`, or the `--plant-cmd` driver command.
     #[serde(default)]
     pub plant_driver: String,

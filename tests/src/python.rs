@@ -3,7 +3,8 @@
 //!
 //! [`python`] returns an interpreter that has `drivers/python/requirements.txt`
 //! (the driver's packages) and `tests/python/requirements.txt` (the tests' own:
-//! Pinocchio and example-robot-data for `tests/tests/model_pinocchio.rs`)
+//! Pinocchio and example-robot-data for `tests/tests/model_pinocchio.rs`, mcap
+//! and mcap-ros2-support for `tests/tests/mcap_reader.rs`)
 //! installed: a venv under the workspace's target directory
 //! (`<target>/python-venv`), built once with `python3 -m venv` and `pip install
 //! -r` and reused afterwards (rebuilt when either requirements file changes). Test
@@ -124,7 +125,7 @@ fn ensure_venv(target: &Path) -> Result<PathBuf, String> {
         .arg(test_requirements()))?;
     // The environment must do what the tests need: import the binding and the driver.
     let check = format!(
-        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant, pinocchio; print('iceoryx2, rtarm_plant and pinocchio import')",
+        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant, pinocchio, mcap, mcap_ros2.decoder; print('iceoryx2, rtarm_plant, pinocchio and mcap import')",
         driver_script().parent().unwrap().display().to_string()
     );
     log += &run(Command::new(tmp.join("bin/python")).env("PYTHONDONTWRITEBYTECODE", "1").arg("-c").arg(&check))?;
