@@ -48,7 +48,7 @@ enum Command {
     Run(RunArgs),
     /// Draw Figs. 1-6 and summary.json from a telemetry log.
     Plot {
-        /// Telemetry log (telemetry.rtlog).
+        /// Telemetry recording: telemetry.rtlog or telemetry.mcap.
         log: PathBuf,
         /// Output directory (default: the log's directory).
         #[arg(long, value_name = "DIR")]
@@ -72,7 +72,7 @@ enum Command {
         /// The instance name in the MCAP topics (/rtarm/<instance>/...).
         #[arg(long, default_value = "rtarm", value_name = "NAME")]
         instance: String,
-        /// Telemetry log (telemetry.rtlog).
+        /// Telemetry recording: telemetry.rtlog or telemetry.mcap.
         log: PathBuf,
         /// Output file (CSV default: stdout).
         #[arg(short, long, value_name = "FILE")]

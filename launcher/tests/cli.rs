@@ -289,6 +289,15 @@ fn plot_and_export_read_the_telemetry_log() {
     assert_eq!(exported.telemetry.len(), 2001);
     assert_eq!(format!("{:?}", exported.telemetry), format!("{:?}", run_mcap.telemetry));
     assert_eq!(exported.metadata["instance"], "arm2");
+    // plot and export --csv read the MCAP recording as they read the log.
+    let replot_mcap = tmp.path().join("replot-mcap");
+    let out = rtarm(&["plot".as_ref(), mcap.as_os_str(), "--out".as_ref(), replot_mcap.as_os_str()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(read_summary(&replot_mcap), read_summary(&replot), "the same summary from either recording");
+    let csv_mcap = tmp.path().join("m.csv");
+    let out = rtarm(&["export".as_ref(), "--csv".as_ref(), mcap.as_os_str(), "-o".as_ref(), csv_mcap.as_os_str()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(std::fs::read_to_string(&csv_mcap).unwrap(), body, "the same CSV from either recording");
     // MCAP needs a file; CSV and MCAP are exclusive.
     let out = rtarm(&["export".as_ref(), "--mcap".as_ref(), log.as_os_str()]);
     assert_eq!(out.status.code(), Some(64), "{}", text(&out.stderr));

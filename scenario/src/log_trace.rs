@@ -10,7 +10,7 @@ use crate::plot;
 use crate::runner::{Sample, Trace};
 use crate::scenario::Scenario;
 use crate::summary::Summary;
-use crate::telemetry_log::{read_log, LogContents};
+use crate::telemetry_log::LogContents;
 use anyhow::Context;
 use rtarm_model::{VecM, VecN, VecP};
 use rtarm_plant_sim::{Plant, PlantState};
@@ -216,7 +216,7 @@ pub fn write_csv(contents: &LogContents, out: &mut impl Write) -> io::Result<()>
 /// `rtarm plot <log>`: reads the log, writes the figures and `summary.json` into
 /// `out_dir` (created if missing) and returns the paths written, `summary.json` last.
 pub fn plot_log(log: &Path, out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    let contents = read_log(log)?;
+    let contents = crate::mcap_log::read_recording(log)?;
     let (scenario, trace) = trace_from_log(&contents).with_context(|| format!("telemetry log {}", log.display()))?;
     let mut written = plot::write_figures(&scenario, &trace, out_dir)?;
     let summary_path = out_dir.join("summary.json");
@@ -228,7 +228,7 @@ pub fn plot_log(log: &Path, out_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// `rtarm export --csv <log>`: writes the log as CSV ([`write_csv`]) to `out`, or
 /// to standard output when `None` (a closed pipe there ends the export quietly).
 pub fn export_csv(log: &Path, out: Option<&Path>) -> anyhow::Result<()> {
-    let contents = read_log(log)?;
+    let contents = crate::mcap_log::read_recording(log)?;
     match out {
         Some(path) => {
             let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;

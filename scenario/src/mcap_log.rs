@@ -186,11 +186,11 @@ impl<W: Write + Seek> McapWriter<W> {
     }
 }
 
-/// Converts a telemetry log (`.rtlog`, read as [`crate::telemetry_log::read_log`] reads
-/// it) to MCAP. A damaged log is converted as far as it reads, with a warning naming
-/// what was left out.
+/// Converts a telemetry recording (a `.rtlog`, or an MCAP file: [`read_recording`]) to
+/// MCAP. A damaged log is converted as far as it reads, with a warning naming what was
+/// left out.
 pub fn export_mcap(log: &Path, out: &Path, instance: &str) -> anyhow::Result<u64> {
-    let contents: LogContents = crate::telemetry_log::read_log(log)?;
+    let contents: LogContents = read_recording(log)?;
     if !contents.is_intact() {
         tracing::warn!(skipped = contents.skipped.len(), truncated = contents.truncation.is_some(),
             "{}: damaged stretches are left out of the MCAP recording", log.display());
@@ -200,6 +200,42 @@ pub fn export_mcap(log: &Path, out: &Path, instance: &str) -> anyhow::Result<u64
         w.append(t).with_context(|| format!("cannot write {}", out.display()))?;
     }
     w.finish().with_context(|| format!("cannot finish {}", out.display()))
+}
+
+/// The 8 bytes an MCAP file starts with.
+pub const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// A telemetry recording in either format, told apart by its first bytes: an MCAP file
+/// written by [`McapWriter`] (its metadata record and scenario attachment give the log's
+/// metadata back), else a `.rtlog` ([`crate::telemetry_log::read_log`]).
+pub fn read_recording(path: &Path) -> anyhow::Result<LogContents> {
+    let mut head = [0u8; 8];
+    let n = {
+        use std::io::Read;
+        let mut f = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        f.read(&mut head).with_context(|| format!("cannot read {}", path.display()))?
+    };
+    if n < 8 || &head != MCAP_MAGIC {
+        return Ok(crate::telemetry_log::read_log(path)?);
+    }
+    let c = read_mcap(path)?;
+    let field = |k: &str| c.metadata.get(k).ok_or_else(|| anyhow::anyhow!("{}: the rtarm metadata record has no {k:?} (not an rtarm recording?)", path.display()));
+    let meta = LogMeta {
+        scenario_name: field("scenario_name")?.clone(),
+        scenario_toml: c.scenario_toml.clone().ok_or_else(|| anyhow::anyhow!("{}: no scenario.toml attachment", path.display()))?,
+        pacing: field("pacing")?.clone(),
+        rate_hz: field("rate_hz")?.parse().with_context(|| format!("{}: metadata rate_hz", path.display()))?,
+        created_unix_s: field("created_unix_s")?.parse().with_context(|| format!("{}: metadata created_unix_s", path.display()))?,
+    };
+    if let Some(v) = c.metadata.get("protocol_version") {
+        anyhow::ensure!(
+            v == &rtarm_protocol::PROTOCOL_VERSION.to_string(),
+            "{}: recorded with protocol version {v}; this build uses protocol version {}",
+            path.display(),
+            rtarm_protocol::PROTOCOL_VERSION
+        );
+    }
+    Ok(LogContents { meta, frames: c.telemetry, skipped: Vec::new(), truncation: None })
 }
 
 /// What [`read_mcap`] found: the telemetry and joint states in file order.
