@@ -143,7 +143,7 @@ install_config "$here/config/plant-sim.toml" "$etc_dir/plant-sim.toml"
 install_iceoryx2_config "$here/iceoryx2/iceoryx2.toml" "$etc_dir/iceoryx2.toml"
 
 echo "units -> $unit_dir"
-for u in rtarm-daemon.service rtarm-plant-sim.service rtarm.target; do
+for u in rtarm-daemon.service rtarm-plant-sim.service rtarm-record.service rtarm.target; do
     install_unit "$here/systemd/$u"
 done
 

@@ -89,6 +89,94 @@ enum Command {
     /// Read or change a running controller's gains (its parameter service):
     /// `rtarm param get`, `rtarm param set k-s=0.5 sigma1=5`. A refused change exits 1 with the reason.
     Param(ParamArgs),
+    /// Record a running instance's telemetry into MCAP files (docs/recording.md): a
+    /// SCHED_OTHER process that never slows the control loop (in real-time pacing the
+    /// controller discards what a slow recorder misses; the recorder counts those gaps).
+    /// Stops on SIGINT/SIGTERM, after --duration-s or, with --one-run, at the end of a run.
+    Record(RecordArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct RecordArgs {
+    /// Directory of the MCAP files (<instance>-<unix time>-<index>.mcap), created if missing.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Take the instance and the iceoryx2 domain from the [ipc] section of this config
+    /// file (the daemon's, e.g. /etc/rtarm/daemon.toml); the flags below override it.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// iceoryx2 instance prefix of the controller's services (default: rtarm).
+    #[arg(long)]
+    instance: Option<String>,
+    /// iceoryx2 root path of the controller's domain (default: that of `rtarm run`,
+    /// $XDG_RUNTIME_DIR/rtarm/iceoryx2, else /tmp/rtarm-<uid>/iceoryx2).
+    #[arg(long, value_name = "DIR")]
+    iceoryx2_root: Option<PathBuf>,
+    /// iceoryx2 file prefix of the controller's domain (default: iceoryx2's).
+    #[arg(long)]
+    iceoryx2_prefix: Option<String>,
+    /// Start a new file after about this many MB of messages (before compression).
+    #[arg(long, value_name = "MB")]
+    rotate_mb: Option<u64>,
+    /// Start a new file after this many seconds.
+    #[arg(long, value_name = "S")]
+    rotate_s: Option<f64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    duration_s: Option<f64>,
+    /// Stop at the end of the first run (its FINAL telemetry message).
+    #[arg(long)]
+    one_run: bool,
+}
+
+fn record(a: &RecordArgs) -> anyhow::Result<()> {
+    let secs = |name: &str, v: Option<f64>| -> anyhow::Result<Option<std::time::Duration>> {
+        match v {
+            None => Ok(None),
+            Some(s) if s.is_finite() && s > 0.0 && s <= 1e7 => Ok(Some(std::time::Duration::from_secs_f64(s))),
+            Some(s) => anyhow::bail!("--{name} {s}: must lie in (0, 1e7] s"),
+        }
+    };
+    if a.rotate_mb == Some(0) {
+        anyhow::bail!("--rotate-mb 0: must be at least 1 MB");
+    }
+    let mut ipc = match &a.config {
+        Some(path) => {
+            use rtarm_ipc::config_file::ReadError;
+            let text = rtarm_ipc::config_file::read_config_text(path).map_err(|e| match e {
+                ReadError::Io(e) => anyhow::anyhow!("cannot read config file {}: {e}", path.display()),
+                ReadError::NotRegular(kind) => anyhow::anyhow!("config file {} is {kind}, not a regular file", path.display()),
+                ReadError::TooLarge(len) => anyhow::anyhow!("config file {} is {len} bytes, above the 1 MiB limit", path.display()),
+            })?;
+            let v: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
+            match v.get("ipc") {
+                Some(t) => t.clone().try_into::<IpcConfig>().with_context(|| format!("{}: [ipc]", path.display()))?,
+                None => IpcConfig::default(),
+            }
+        }
+        None => IpcConfig { iceoryx2_root: Some(rtarm_ipc::domain_check::user_root()?), ..IpcConfig::default() },
+    };
+    if let Some(i) = &a.instance {
+        ipc.instance = i.clone();
+    }
+    if let Some(r) = &a.iceoryx2_root {
+        ipc.iceoryx2_root = Some(r.clone());
+    }
+    if let Some(p) = &a.iceoryx2_prefix {
+        ipc.iceoryx2_prefix = Some(p.clone());
+    }
+    rtarm_ipc::shutdown::install()?;
+    let o = rtarm_scenario::record::RecordOptions {
+        ipc,
+        out_dir: a.out.clone(),
+        rotate_bytes: a.rotate_mb.map(|mb| mb * 1_000_000),
+        rotate_after: secs("rotate-s", a.rotate_s)?,
+        duration: secs("duration-s", a.duration_s)?,
+        one_run: a.one_run,
+    };
+    let r = rtarm_scenario::record::record(&o)?;
+    println!("recorded {} telemetry messages of {} run(s) into {} file(s) in {}; {} missed (gaps)", r.messages, r.runs, r.files.len(), a.out.display(), r.gaps);
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -257,6 +345,7 @@ pub fn main() -> ExitCode {
         Command::Bench(args) => bench(args),
         Command::Conformance(args) => return conformance_cmd(args),
         Command::Param(a) => param(a).map(|()| Outcome::Completed),
+        Command::Record(a) => record(a).map(|()| Outcome::Completed),
     };
     match result {
         Ok(Outcome::Completed) => ExitCode::SUCCESS,

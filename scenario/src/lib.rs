@@ -9,6 +9,7 @@ pub mod ipc_run;
 pub mod log_trace;
 pub mod mcap_log;
 pub mod plot;
+pub mod record;
 pub mod ros2msg;
 pub mod runner;
 pub mod scenario;
