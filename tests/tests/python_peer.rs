@@ -306,7 +306,14 @@ fn daemon_killed_mid_run_the_python_peer_applies_the_safe_torque_and_latches_com
     // Consecutive sequence numbers, one per deadline, latched after LATCH misses in a row.
     assert!(safe.windows(2).all(|w| w[1].0.header.seq == w[0].0.header.seq + 1), "{statuses:?}");
     let gaps_ms: Vec<f64> = safe.windows(2).map(|w| (w[1].1 - w[0].1) as f64 / 1e6).collect();
-    assert!(gaps_ms.iter().all(|g| *g >= DEADLINE_MS * 0.9), "a state per deadline: {gaps_ms:?}");
+    // One per deadline, never faster: the peer keeps an absolute deadline grid, so a late
+    // wake-up (a loaded machine) is followed by a shorter interval, but the i-th state never
+    // comes before the i-th deadline after the first (10 % slack).
+    let since_first: Vec<f64> = safe.iter().map(|(_, t)| (t - safe[0].1) as f64 / 1e6).collect();
+    assert!(
+        since_first.iter().enumerate().all(|(i, t)| *t >= (i as f64 - 0.1) * DEADLINE_MS),
+        "a state per deadline: intervals {gaps_ms:?}"
+    );
     // Kept to the deadline, not to the kernel's jiffy-rounded socket timeout (up to 8 ms late at HZ = 250).
     let mut sorted = gaps_ms.clone();
     sorted.sort_by(f64::total_cmp);
