@@ -635,8 +635,12 @@ fn check_borrowed_step(case: &str, tick: usize, cfg: &ControllerConfig, gamma_in
 /// the reference with the real law at every tick. `max_projection_ticks`: the most
 /// ticks at which the reference may borrow the real projection's step.
 fn compare_on(file: &str, max_projection_ticks: usize) {
+    compare(load(file), max_projection_ticks);
+}
+
+/// As [`compare_on`], for a scenario changed in code.
+fn compare(sc: ScenarioFile, max_projection_ticks: usize) {
     let started = Instant::now();
-    let sc = load(file);
     let cfg = sc.controller;
     let mut ctrl = Controller::new(cfg).unwrap_or_else(|e| panic!("{}: controller: {e}", sc.name));
     let (rel, _, _) = rel_err(ctrl.param_map().l.as_slice(), link_map(cfg.geometry.link_lengths_m).as_slice());
@@ -733,6 +737,20 @@ fn reference_law_agrees_tick_by_tick_on_the_paper_scenario_ks2() {
 #[test]
 fn reference_law_agrees_tick_by_tick_on_the_paper_scenario_ks0() {
     compare_on("paper-ks0.toml", 19_000);
+}
+
+/// General alpha (the paper's runs have alpha = 1, where multiplying and dividing by
+/// alpha agree) and an arm already moving at t0 (the paper's starts at rest, where
+/// P(t0) = -alpha M_j thetadot(t0) is zero): the k_s = 2 scenario over 5 s with
+/// alpha = 2.5 and thetadot(t0) = [0.1, -0.2, 0.15] rad/s.
+#[test]
+fn reference_law_agrees_tick_by_tick_for_alpha_2_5_from_a_moving_start() {
+    let mut sc = load("paper-ks2.toml");
+    sc.duration_s = 5.0;
+    sc.controller.gains.alpha = 2.5;
+    sc.initial.theta_dot_rad_s = [0.1, -0.2, 0.15];
+    // The projection acts at 2 049 of 5 001 ticks.
+    compare(sc, 2_100);
 }
 
 
