@@ -125,8 +125,14 @@ pub fn record(o: &RecordOptions) -> anyhow::Result<RecordReport> {
             }
         }
         if inbox.is_none() {
-            // Between runs: subscribe again once this run's controller is gone.
-            std::thread::sleep(Duration::from_millis(100));
+            // Between runs: subscribe again once this run's controller is gone. It waits
+            // for its telemetry subscribers to leave (at most TELEMETRY_LINGER) after its
+            // last message; subscribing earlier would hold it up. A controller that starts
+            // again sooner than this loses its first messages to the recorder.
+            let until = Instant::now() + rtarm_daemon::runtime::TELEMETRY_LINGER + Duration::from_millis(500);
+            while Instant::now() < until && !shutdown::requested() {
+                std::thread::sleep(Duration::from_millis(20));
+            }
             inbox = Some(open_inbox(&node, &instance)?);
         }
         if Instant::now() >= next_status {

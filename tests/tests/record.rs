@@ -123,3 +123,39 @@ fn a_recorder_killed_mid_run_changes_nothing_for_the_controller() {
     rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
     d.assert_no_residue();
 }
+
+#[test]
+fn a_recorder_left_running_records_two_runs_into_two_files_and_stops_on_sigterm() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let d = Domain::new("record_two_runs");
+    let o = ipc_options(&d, Pacing::Timer);
+    let s = paper_scenario(Some(1.0));
+    let out = d.work.path().join("rec");
+    let mut rec = start_recorder(&d, &out, None, &[]);
+    std::thread::sleep(Duration::from_millis(500));
+    for run in 0..2 {
+        if run == 1 {
+            // The recorder subscribes again 2.5 s after the first run's FINAL message.
+            std::thread::sleep(Duration::from_millis(3500));
+        }
+        let mut plant = spawn(&d, &o.plant_bin, &format!("plant{run}"), &plant_config(&s, &o));
+        let mut daemon = spawn(&d, &o.daemon_bin, &format!("daemon{run}"), &daemon_config(&s, &o));
+        let (ds, ps) = (daemon.wait(Duration::from_secs(20)), plant.wait(Duration::from_secs(20)));
+        assert!(ds.success() && ps.success(), "run {run}: daemon {ds}: {}\nplant {ps}: {}\nrecord: {}", daemon.log_text(), plant.log_text(), rec.log_text());
+        assert!(!daemon.log_text().contains("telemetry subscribers still connected"), "run {run}: the recorder held the controller up:\n{}", daemon.log_text());
+    }
+    rec.signal(15);
+    let rs = rec.wait(Duration::from_secs(10));
+    assert!(rs.success(), "recorder {rs}: {}", rec.log_text());
+    let files = recorded_files(&out).unwrap();
+    assert_eq!(files.len(), 2, "{files:?}\n{}", rec.log_text());
+    for f in &files {
+        let c = read_mcap(f).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+        assert_eq!(c.telemetry.iter().map(|t| t.header.seq).collect::<Vec<_>>(), (0..1001).collect::<Vec<_>>(), "{}", f.display());
+        assert_ne!(c.telemetry.last().unwrap().flags & telemetry_flags::FINAL, 0);
+    }
+    assert!(rec.log_text().contains("recorded 2002 telemetry messages of 2 run(s) into 2 file(s)"), "{}", rec.log_text());
+    drop(rec);
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+}
