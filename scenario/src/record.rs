@@ -9,7 +9,8 @@
 //! exits) and subscribes again for the next run. A file is finished (summary and index
 //! written, a valid MCAP) on rotation, at the end of a run, on SIGINT/SIGTERM and at
 //! `--duration-s`; a recorder killed with SIGKILL leaves a file without summary whose
-//! finished chunks (about a second each) MCAP readers still recover.
+//! finished chunks (about a second each) `mcap recover` (the MCAP CLI) restores; rtarm's own
+//! reader ([`crate::mcap_log::read_mcap`]) needs a finished file.
 
 use crate::mcap_log::McapWriter;
 use crate::telemetry_log::LogMeta;
