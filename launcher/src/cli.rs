@@ -129,6 +129,21 @@ struct RecordArgs {
     one_run: bool,
 }
 
+/// The `[ipc]` section of a daemon or plant config, the rest of the file ignored.
+#[derive(serde::Deserialize)]
+struct IpcSection {
+    #[serde(default)]
+    ipc: IpcConfig,
+}
+
+impl rtarm_ipc::config_file::ConfigFile for IpcSection {
+    const WHAT: &'static str = "config";
+    type Invalid = rtarm_ipc::IpcConfigError;
+    fn validate(&self) -> Result<(), Self::Invalid> {
+        self.ipc.validate().map(|_| ())
+    }
+}
+
 fn record(a: &RecordArgs) -> anyhow::Result<()> {
     let secs = |name: &str, v: Option<f64>| -> anyhow::Result<Option<std::time::Duration>> {
         match v {
@@ -141,19 +156,9 @@ fn record(a: &RecordArgs) -> anyhow::Result<()> {
         anyhow::bail!("--rotate-mb 0: must be at least 1 MB");
     }
     let mut ipc = match &a.config {
-        Some(path) => {
-            use rtarm_ipc::config_file::ReadError;
-            let text = rtarm_ipc::config_file::read_config_text(path).map_err(|e| match e {
-                ReadError::Io(e) => anyhow::anyhow!("cannot read config file {}: {e}", path.display()),
-                ReadError::NotRegular(kind) => anyhow::anyhow!("config file {} is {kind}, not a regular file", path.display()),
-                ReadError::TooLarge(len) => anyhow::anyhow!("config file {} is {len} bytes, above the 1 MiB limit", path.display()),
-            })?;
-            let v: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not TOML", path.display()))?;
-            match v.get("ipc") {
-                Some(t) => t.clone().try_into::<IpcConfig>().with_context(|| format!("{}: [ipc]", path.display()))?,
-                None => IpcConfig::default(),
-            }
-        }
+        // The project's one config loader (a regular file of at most 1 MiB, every error naming
+        // the file; [ipc] validated); the file's other sections are not the recorder's business.
+        Some(path) => <IpcSection as rtarm_ipc::config_file::ConfigFile>::load(path)?.ipc,
         None => IpcConfig { iceoryx2_root: Some(rtarm_ipc::domain_check::user_root()?), ..IpcConfig::default() },
     };
     if let Some(i) = &a.instance {
@@ -545,12 +550,7 @@ fn run_two_processes(s: &Scenario, opts: &IpcRunOptions) -> anyhow::Result<(Trac
         run.frames.len()
     );
     // The same telemetry for the tools roboticists open (Foxglove, PlotJuggler, ros2 bag).
-    let mcap_path = opts.work_dir.join("telemetry.mcap");
-    let mut mcap = rtarm_scenario::mcap_log::McapWriter::create(&mcap_path, &contents.meta, &opts.ipc.instance)?;
-    for f in &contents.frames {
-        mcap.append(f).with_context(|| format!("cannot write {}", mcap_path.display()))?;
-    }
-    mcap.finish().with_context(|| format!("cannot finish {}", mcap_path.display()))?;
+    rtarm_scenario::mcap_log::write_mcap(&contents, &opts.work_dir.join("telemetry.mcap"), &opts.ipc.instance)?;
     let (_, mut trace) = trace_from_log(&contents)?;
     // The fault that ended the run: the stop record's (the FINAL frame), or a hold
     // or a guard trip the run ended in. Faults the controller recovered from

@@ -195,6 +195,12 @@ pub fn export_mcap(log: &Path, out: &Path, instance: &str) -> anyhow::Result<u64
         tracing::warn!(skipped = contents.skipped.len(), truncated = contents.truncation.is_some(),
             "{}: damaged stretches are left out of the MCAP recording", log.display());
     }
+    write_mcap(&contents, out, instance)
+}
+
+/// Writes `contents` (a telemetry log as read) as the MCAP file `out`; returns the
+/// number of messages written.
+pub fn write_mcap(contents: &LogContents, out: &Path, instance: &str) -> anyhow::Result<u64> {
     let mut w = McapWriter::create(out, &contents.meta, instance)?;
     for t in &contents.frames {
         w.append(t).with_context(|| format!("cannot write {}", out.display()))?;
