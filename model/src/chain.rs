@@ -30,7 +30,7 @@
 // tables are written.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, SMatrix, SVector, Translation3, UnitQuaternion, Vector3, Vector6};
 
 /// Largest number of moving joints a [`Chain`] holds.
 pub const MAX_JOINTS: usize = 12;
@@ -379,13 +379,17 @@ impl Chain {
     }
 
     fn rnea_impl(&self, q: &JVec, qd: &JVec, qdd: &JVec, with_gravity: bool) -> JVec {
+        self.rnea_with(&self.spatial_inertia, q, qd, qdd, with_gravity)
+    }
+
+    fn rnea_with(&self, inertia: &[Matrix6<f64>; MAX_JOINTS], q: &JVec, qd: &JVec, qdd: &JVec, with_gravity: bool) -> JVec {
         let p = self.forward_pass(q, qd, qdd, self.gravity_base(with_gravity));
         // Backward pass: f_i = I_i a_i + v_i x* I_i v_i; tau_i = S_i^T f_i;
         // f_{i-1} += X_i^T f_i (RBDA Table 5.1).
         let mut f = [Vector6::zeros(); MAX_JOINTS];
         for i in 0..self.n() {
-            let iv = self.spatial_inertia[i] * p.v[i];
-            f[i] = self.spatial_inertia[i] * p.a[i] + crf(&p.v[i]) * iv;
+            let iv = inertia[i] * p.v[i];
+            f[i] = inertia[i] * p.a[i] + crf(&p.v[i]) * iv;
         }
         let mut tau = JVec::zeros();
         for i in (0..self.n()).rev() {
@@ -425,6 +429,10 @@ impl Chain {
     /// Table 6.2): `I^c_i = I_i + sum_children X^T I^c X`; `M_ii = S_i^T I^c_i S_i`,
     /// `M_ij = S_j^T X^T.. I^c_i S_i` up the chain. Zero past n.
     pub fn mass_matrix(&self, q: &JVec) -> JMat {
+        self.mass_matrix_with(&self.spatial_inertia, q)
+    }
+
+    fn mass_matrix_with(&self, inertia: &[Matrix6<f64>; MAX_JOINTS], q: &JVec) -> JMat {
         let n = self.n();
         let mut x = [Matrix6::zeros(); MAX_JOINTS];
         let mut s = [Vector6::zeros(); MAX_JOINTS];
@@ -432,7 +440,7 @@ impl Chain {
             x[i] = motion_transform(&self.joint_pose(i, q[i]));
             s[i] = self.subspace(i);
         }
-        let mut ic = self.spatial_inertia;
+        let mut ic = *inertia;
         for i in (1..n).rev() {
             let add = x[i].transpose() * ic[i] * x[i];
             ic[i - 1] += add;
@@ -463,6 +471,10 @@ impl Chain {
     /// `C_jk = s_j^T (Ic_m s_k' + Bc_m s_k)`, m = max(j, k), with the composites
     /// `Ic_m = sum_{i>=m} I_i`, `Bc_m = sum_{i>=m} (v_i x*) I_i`.
     pub fn coriolis_matrix(&self, q: &JVec, qd: &JVec) -> JMat {
+        self.coriolis_matrix_with(&self.spatial_inertia, q, qd)
+    }
+
+    fn coriolis_matrix_with(&self, inertia: &[Matrix6<f64>; MAX_JOINTS], q: &JVec, qd: &JVec) -> JMat {
         let n = self.n();
         let fk = self.forward_kinematics(q);
         let mut s = [Vector6::zeros(); MAX_JOINTS];
@@ -477,7 +489,7 @@ impl Chain {
             s[i] = to_base * self.subspace(i);
             v += s[i] * qd[i];
             sd[i] = crm(&v) * s[i];
-            ic[i] = to_body.transpose() * self.spatial_inertia[i] * to_body;
+            ic[i] = to_body.transpose() * inertia[i] * to_body;
             bc[i] = crf(&v) * ic[i];
         }
         for i in (1..n).rev() {
@@ -548,8 +560,12 @@ impl Chain {
     /// spatial form e.g. Wensing et al. 2018). Joint j receives
     /// `S_j^T X_{j+1}^T .. X_i^T A_i` for every body i >= j.
     pub fn regressor(&self, q: &JVec, qd: &JVec, qdd: &JVec) -> Regressor {
+        self.regressor_impl(q, qd, qdd, true, true)
+    }
+
+    fn regressor_impl(&self, q: &JVec, qd: &JVec, qdd: &JVec, with_gravity: bool, with_friction: bool) -> Regressor {
         let n = self.n();
-        let p = self.forward_pass(q, qd, qdd, self.gravity_base(true));
+        let p = self.forward_pass(q, qd, qdd, self.gravity_base(with_gravity));
         let mut y = Regressor::zeros();
         for i in 0..n {
             let mut a = body_regressor(&p.v[i], &p.a[i]);
@@ -563,9 +579,196 @@ impl Chain {
                 a = p.x[j].transpose() * a;
                 j -= 1;
             }
-            y[(i, LINK_PARAMS * MAX_JOINTS + i)] = qd[i];
+            if with_friction {
+                y[(i, LINK_PARAMS * MAX_JOINTS + i)] = qd[i];
+            }
         }
         y
+    }
+}
+
+/// Spatial inertia (about the frame origin) of a link-parameter vector
+/// `[m, h_x, h_y, h_z, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]` (RBDA Eq. 2.63; no
+/// physical-consistency check: any ten numbers give a symmetric matrix).
+pub fn spatial_inertia_of(p: &LinkParams) -> Matrix6<f64> {
+    let h = skew(&Vector3::new(p[1], p[2], p[3]));
+    let i_o = Matrix3::new(p[4], p[5], p[6], p[5], p[7], p[8], p[6], p[8], p[9]);
+    let mut m = Matrix6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&i_o);
+    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&h);
+    m.fixed_view_mut::<3, 3>(3, 0).copy_from(&h.transpose());
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * p[0]));
+    m
+}
+
+/// The 4 x 4 pseudo-inertia of a link-parameter vector,
+/// `J = [[ (1/2) tr(I_O) 1 - I_O, h ], [ h^T, m ]]` (I_O about the frame origin,
+/// h = m c). The ten numbers are realisable by a rigid body iff J is positive
+/// semidefinite (Wensing, Kim, Slotine, IEEE RA-L 2018; controller-notes 10).
+/// J is linear in the parameters; `J = int [r; 1][r; 1]^T dm`.
+pub fn pseudo_inertia(p: &LinkParams) -> Matrix4<f64> {
+    let i_o = Matrix3::new(p[4], p[5], p[6], p[5], p[7], p[8], p[6], p[8], p[9]);
+    let sigma = Matrix3::identity() * (0.5 * i_o.trace()) - i_o;
+    let mut j = Matrix4::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&sigma);
+    j.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(p[1], p[2], p[3]));
+    j.fixed_view_mut::<1, 3>(3, 0).copy_from(&Vector3::new(p[1], p[2], p[3]).transpose());
+    j[(3, 3)] = p[0];
+    j
+}
+
+/// The inverse of [`pseudo_inertia`]: the link parameters of a symmetric 4 x 4
+/// `J` (`I_O = tr(Sigma) 1 - Sigma`, Sigma the upper-left block).
+pub fn link_params_of_pseudo_inertia(j: &Matrix4<f64>) -> LinkParams {
+    let sigma = j.fixed_view::<3, 3>(0, 0).into_owned();
+    let i_o = Matrix3::identity() * sigma.trace() - sigma;
+    LinkParams::from_column_slice(&[
+        j[(3, 3)],
+        j[(0, 3)],
+        j[(1, 3)],
+        j[(2, 3)],
+        i_o[(0, 0)],
+        i_o[(0, 1)],
+        i_o[(0, 2)],
+        i_o[(1, 1)],
+        i_o[(1, 2)],
+        i_o[(2, 2)],
+    ])
+}
+
+// The kernels of the general law (controller-notes 10): the model at an
+// arbitrary parameter vector (the estimate), the momentum regressor Y_p and
+// Y_h of the filtered regressor, and J_dot of a task point.
+impl Chain {
+    /// Spatial inertias of every body at the parameter vector `params` (laid
+    /// out as [`Self::params`]).
+    fn inertias_of(&self, params: &ParamVec) -> [Matrix6<f64>; MAX_JOINTS] {
+        let mut out = [Matrix6::zeros(); MAX_JOINTS];
+        for (i, o) in out.iter_mut().enumerate().take(self.n()) {
+            *o = spatial_inertia_of(&params.fixed_rows::<LINK_PARAMS>(LINK_PARAMS * i).into_owned());
+        }
+        out
+    }
+
+    /// Viscous coefficients of `params` (zero past n).
+    pub fn friction_of(&self, params: &ParamVec) -> JVec {
+        let mut d = JVec::zeros();
+        for i in 0..self.n() {
+            d[i] = params[LINK_PARAMS * MAX_JOINTS + i];
+        }
+        d
+    }
+
+    /// `M(q, params)`: the mass matrix with the bodies' parameters taken from
+    /// `params` instead of the chain's own (CRBA as [`Self::mass_matrix`]).
+    pub fn mass_matrix_of(&self, q: &JVec, params: &ParamVec) -> JMat {
+        self.mass_matrix_with(&self.inertias_of(params), q)
+    }
+
+    /// `N(q, qd, params) = C(q, qd) qd + g(q) + F qd` at `params` (Eq. 1's N
+    /// for a serial chain, controller-notes 10).
+    pub fn nonlinear_of(&self, q: &JVec, qd: &JVec, params: &ParamVec) -> JVec {
+        self.rnea_with(&self.inertias_of(params), q, qd, &JVec::zeros(), true) + self.friction_of(params).component_mul(qd)
+    }
+
+    /// `M(q, params) qdd + N(q, qd, params)`.
+    pub fn inverse_dynamics_of(&self, q: &JVec, qd: &JVec, qdd: &JVec, params: &ParamVec) -> JVec {
+        self.rnea_with(&self.inertias_of(params), q, qd, qdd, true) + self.friction_of(params).component_mul(qd)
+    }
+
+    /// `Mdot(q, qd, params) = C + C^T` at `params` ([`Self::coriolis_matrix`]'s
+    /// C, whose `Mdot - 2C` is skew-symmetric).
+    pub fn mass_matrix_dot_of(&self, q: &JVec, qd: &JVec, params: &ParamVec) -> JMat {
+        let c = self.coriolis_matrix_with(&self.inertias_of(params), q, qd);
+        c + c.transpose()
+    }
+
+    /// The momentum regressor `Y_p(q, v)`: `M(q) v = Y_p(q, v) pi` for every
+    /// parameter vector (friction columns zero). It is the torque regressor at
+    /// zero velocity, acceleration v and no gravity (controller-notes 10).
+    pub fn momentum_regressor(&self, q: &JVec, v: &JVec) -> Regressor {
+        self.regressor_impl(q, &JVec::zeros(), v, false, false)
+    }
+
+    /// `Y_md(q, qd, v)`: `Mdot(q, qd) v = d/dt [M(q(t)) v]` (v held, q moving
+    /// with qd) `= Y_md pi`.
+    ///
+    /// In body coordinates `M v = sum_i J_i^T I_i u_i` with the body twists
+    /// `u_i = X_i u_{i-1} + S_i v_i` and constant `I_i`. With `Xdot_i = -(S_i
+    /// qd_i) x X_i` (RBDA Section 4.4): `udot_i = X_i udot_{i-1} - (S_i qd_i) x
+    /// (X_i u_{i-1})`; on the way back `d/dt X_k^T = X_k^T (S_k qd_k) x*`, so a
+    /// body's 6 x 10 block pair (B, Bdot) = (A(u_i), A(udot_i)) moves to the
+    /// parent as `Bdot <- X_k^T (Bdot + (S_k qd_k) x* B)`, `B <- X_k^T B`, and
+    /// joint j receives `S_j^T Bdot`.
+    pub fn mass_matrix_dot_regressor(&self, q: &JVec, qd: &JVec, v: &JVec) -> Regressor {
+        let n = self.n();
+        let mut x = [Matrix6::zeros(); MAX_JOINTS];
+        let mut s = [Vector6::zeros(); MAX_JOINTS];
+        let mut u = [Vector6::zeros(); MAX_JOINTS];
+        let mut ud = [Vector6::zeros(); MAX_JOINTS];
+        let (mut u_prev, mut ud_prev) = (Vector6::zeros(), Vector6::zeros());
+        for i in 0..n {
+            x[i] = motion_transform(&self.joint_pose(i, q[i]));
+            s[i] = self.subspace(i);
+            let xu = x[i] * u_prev;
+            u[i] = xu + s[i] * v[i];
+            ud[i] = x[i] * ud_prev - crm(&(s[i] * qd[i])) * xu;
+            u_prev = u[i];
+            ud_prev = ud[i];
+        }
+        let zero = Vector6::zeros();
+        let mut y = Regressor::zeros();
+        for i in 0..n {
+            let mut b = body_regressor(&zero, &u[i]);
+            let mut bd = body_regressor(&zero, &ud[i]);
+            let mut j = i;
+            loop {
+                let row = s[j].transpose() * bd;
+                y.fixed_view_mut::<1, LINK_PARAMS>(j, LINK_PARAMS * i).copy_from(&row);
+                if j == 0 {
+                    break;
+                }
+                bd = x[j].transpose() * (bd + crf(&(s[j] * qd[j])) * b);
+                b = x[j].transpose() * b;
+                j -= 1;
+            }
+        }
+        y
+    }
+
+    /// `Y_h(q, qd)`: `h = -C(q, qd)^T qd + g(q) + F qd = Y_h pi`, the second
+    /// piece of the filtered regressor (controller-notes 10: `tau = pdot + h`
+    /// with `p = M qd`). Since `Mdot = C + C^T`, `-C^T qd = C qd - Mdot qd`:
+    /// `Y_h = Y(q, qd, 0) - Y_md(q, qd, qd)`.
+    pub fn h_regressor(&self, q: &JVec, qd: &JVec) -> Regressor {
+        self.regressor(q, qd, &JVec::zeros()) - self.mass_matrix_dot_regressor(q, qd, qd)
+    }
+
+    /// `J_dot(q, qd)` (3 x n, base frame) of [`Self::point_jacobian`]. Column j
+    /// of J is `z_j x (p - o_j)` (revolute) or `z_j` (prismatic); with body j's
+    /// angular velocity `w_j` and origin velocity `o_dot_j` (base frame),
+    /// `z_dot_j = w_j x z_j` and the column's rate is
+    /// `(w_j x z_j) x (p - o_j) + z_j x (p_dot - o_dot_j)` or `w_j x z_j`.
+    pub fn point_jacobian_dot(&self, q: &JVec, qd: &JVec, offset: &Vector3<f64>) -> PosJacobian {
+        let n = self.n();
+        let fk = self.forward_kinematics(q);
+        let pass = self.forward_pass(q, qd, &JVec::zeros(), Vector6::zeros());
+        let p = (fk[n - 1] * self.tip_offset * nalgebra::Point3::from(*offset)).coords;
+        let p_dot = self.point_jacobian(q, offset) * qd;
+        let mut jd = PosJacobian::zeros();
+        for j in 0..n {
+            let rot = fk[j].rotation;
+            let z = rot * self.axis[j];
+            let w = rot * v3(&pass.v[j], 0);
+            let o_dot = rot * v3(&pass.v[j], 3);
+            let z_dot = w.cross(&z);
+            let col = match self.kind[j] {
+                JointKind::Revolute => z_dot.cross(&(p - fk[j].translation.vector)) + z.cross(&(p_dot - o_dot)),
+                JointKind::Prismatic => z_dot,
+            };
+            jd.set_column(j, &col);
+        }
+        jd
     }
 }
 
