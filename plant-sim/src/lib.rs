@@ -6,6 +6,7 @@
 use rtarm_model::{ArmGeometry, Dynamics, LinkDataSet, ParamMap, VecM, VecN, VecP};
 use serde::{Deserialize, Serialize};
 
+pub mod chain_plant;
 pub mod config;
 pub mod server;
 
