@@ -148,7 +148,12 @@ fn regressor_dev(ours: &Regressor, theirs: &[Vec<f64>], n: usize) -> f64 {
 }
 
 /// n x n (or 3 x n) entries of ours against Pinocchio's rows.
-fn mat_dev<const R: usize>(ours: &nalgebra::SMatrix<f64, R, MAX_JOINTS>, theirs: &[Vec<f64>], rows: usize, n: usize) -> f64 {
+fn mat_dev<const R: usize>(
+    ours: &nalgebra::SMatrix<f64, R, MAX_JOINTS>,
+    theirs: &[Vec<f64>],
+    rows: usize,
+    n: usize,
+) -> f64 {
     let cells = || (0..rows).flat_map(|i| (0..n).map(move |j| (i, j)));
     rel_dev(cells().map(|(i, j)| ours[(i, j)]), cells().map(|(i, j)| theirs[i][j]))
 }
@@ -330,7 +335,13 @@ fn check_arm(arm: &Arm) -> String {
             *w = w.max(d);
         }
     }
-    let mut report = format!("{} ({} -> {}, n = {n}), max relative deviation from Pinocchio over {} states:\n", arm.urdf, arm.base, arm.tip, states.len());
+    let mut report = format!(
+        "{} ({} -> {}, n = {n}), max relative deviation from Pinocchio over {} states:\n",
+        arm.urdf,
+        arm.base,
+        arm.tip,
+        states.len()
+    );
     for (l, w) in LABELS.iter().zip(worst) {
         report += &format!("  {l:<30} {w:.3e}\n");
     }
