@@ -10,6 +10,7 @@
 // `!(a > b)` is used on purpose: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod arm;
 pub mod config;
 pub mod controller;
 pub mod estimator;

@@ -4,6 +4,7 @@
 use rtarm_scenario::ipc_run::{default_realtime, default_wake, locate_binary, run_ipc, IpcRunOptions};
 use rtarm_scenario::log_trace::{export_csv, plot_log, trace_from_log};
 use rtarm_scenario::runner::{self, RunFault, Trace};
+use rtarm_scenario::arm::{is_arm_scenario, ArmScenario, ArmSummary, LoadedArmScenario};
 use rtarm_scenario::scenario::Scenario;
 use rtarm_scenario::summary::{self, IpcSummary, Summary};
 use rtarm_scenario::{plot, telemetry_log};
@@ -22,13 +23,19 @@ Exit status:
  64  usage error (bad flags or arguments)";
 
 /// Scenario files run when no --scenario is given, relative to the workspace root.
-const DEFAULT_SCENARIOS: [&str; 2] = ["deploy/scenarios/paper-ks2.toml", "deploy/scenarios/paper-ks0.toml"];
+const DEFAULT_SCENARIOS: [&str; 5] = [
+    "deploy/scenarios/paper-ks2.toml",
+    "deploy/scenarios/paper-ks0.toml",
+    "deploy/scenarios/panda-payload.toml",
+    "deploy/scenarios/panda-payload-fixed.toml",
+    "deploy/scenarios/panda-payload-nosub.toml",
+];
 
 #[derive(Parser, Debug)]
 #[command(
     name = "rtarm",
     version,
-    about = "Adaptive control of a redundant planar 3-joint arm (Tatlicioglu et al. 2009, Section 7)"
+    about = "Adaptive task-space control of redundant serial arms (Tatlicioglu et al. 2009): the paper's planar 3-joint arm and any arm described by a URDF"
 )]
 #[command(after_help = EXIT_STATUS)]
 pub struct Cli {
@@ -267,8 +274,8 @@ impl From<WakeArg> for WakeStrategy {
 
 #[derive(clap::Args, Debug)]
 struct RunArgs {
-    /// Scenario file (TOML); repeat to run several. Default: deploy/scenarios/paper-ks2.toml and
-    /// deploy/scenarios/paper-ks0.toml, looked up in the current directory, then in the workspace
+    /// Scenario file (TOML); repeat to run several. Default: deploy/scenarios/paper-ks2.toml,
+    /// paper-ks0.toml, panda-payload.toml, panda-payload-fixed.toml and panda-payload-nosub.toml, looked up in the current directory, then in the workspace
     /// this binary was built from.
     #[arg(long = "scenario", value_name = "FILE")]
     scenarios: Vec<PathBuf>,
@@ -429,8 +436,22 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
     let paths = if args.scenarios.is_empty() { default_scenarios() } else { args.scenarios.clone() };
     // Load and validate every file before running any, so a typo fails fast.
     let mut scenarios: Vec<(PathBuf, Scenario)> = Vec::with_capacity(paths.len());
+    let mut arm_scenarios: Vec<(PathBuf, LoadedArmScenario)> = Vec::new();
     for path in paths {
+        // A scenario with a [robot] table drives an arm of its own (the general law).
+        if std::fs::read_to_string(&path).map(|t| is_arm_scenario(&t)).unwrap_or(false) {
+            let s = ArmScenario::load(&path).with_context(|| format!("cannot load scenario file {}", path.display()))?;
+            let clash = scenarios.iter().map(|(p, o)| (p, &o.name)).chain(arm_scenarios.iter().map(|(p, o)| (p, &o.scenario.name))).find(|(_, n)| **n == s.scenario.name).map(|(p, _)| p.clone());
+            if let Some(other) = clash {
+                anyhow::bail!("scenario name {:?} is used by both {} and {}; each scenario writes into {}/<name>", s.scenario.name, other.display(), path.display(), args.out.display());
+            }
+            arm_scenarios.push((path, s));
+            continue;
+        }
         let s = Scenario::load(&path).with_context(|| format!("cannot load scenario file {}", path.display()))?;
+        if let Some((other, _)) = arm_scenarios.iter().find(|(_, o)| o.scenario.name == s.name) {
+            anyhow::bail!("scenario name {:?} is used by both {} and {}; each scenario writes into {}/<name>", s.name, other.display(), path.display(), args.out.display());
+        }
         if let Some((other, _)) = scenarios.iter().find(|(_, o)| o.name == s.name) {
             anyhow::bail!(
                 "scenario name {:?} is used by both {} and {}; each scenario writes into {}/<name>",
@@ -454,7 +475,7 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
         iceoryx2_config: None,
     };
     ipc.validate()?;
-    let binaries = if args.in_process {
+    let binaries = if args.in_process || scenarios.is_empty() {
         None
     } else {
         let daemon = locate_binary("RTARM_DAEMON_BIN", "rtarm-daemon")?;
@@ -465,7 +486,7 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
         };
         Some((daemon, plant))
     };
-    if !args.in_process {
+    if binaries.is_some() {
         rtarm_ipc::shutdown::install().context("cannot install the SIGINT/SIGTERM handler")?;
     }
 
@@ -534,7 +555,32 @@ fn run(args: &RunArgs) -> anyhow::Result<Outcome> {
     if let Some(line) = summary::sub_task_comparison(&summaries) {
         println!("{line}");
     }
-    Ok(if summaries.iter().all(|s| s.completed) { Outcome::Completed } else { Outcome::Faulted })
+    let mut arm_completed = true;
+    for (path, s) in &arm_scenarios {
+        if rtarm_ipc::shutdown::requested() {
+            break;
+        }
+        let name = &s.scenario.name;
+        let _span = tracing::info_span!("scenario", name = %name).entered();
+        tracing::info!(file = %path.display(), ticks = s.scenario.ticks(), "running");
+        // The wire contract carries the planar arm's 3 joints; n-joint arms run in one process.
+        eprintln!("{name}: {} joints from {}, controller and plant in one process", s.chain.n(), s.urdf_path.display());
+        let dir = args.out.join(name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let trace = rtarm_scenario::arm::run_arm(s).with_context(|| format!("scenario {name}: cannot start the run"))?;
+        let summary = ArmSummary::new(s, &trace);
+        summary.write_json(&dir.join("summary.json"))?;
+        let figures = rtarm_scenario::arm::plot::write_figures(s, &trace, &dir)
+            .with_context(|| format!("scenario {name}: cannot write the figures"))?;
+        tracing::info!(count = figures.len(), dir = %dir.display(), "figures written");
+        println!("{}", summary.human_line());
+        println!("  wrote {}", dir.display());
+        if let Some(fault) = &summary.fault {
+            eprintln!("rtarm: scenario {name} ended early: {fault}");
+        }
+        arm_completed &= summary.completed;
+    }
+    Ok(if summaries.iter().all(|s| s.completed) && arm_completed { Outcome::Completed } else { Outcome::Faulted })
 }
 
 /// Runs one scenario over IPC and reads its trace back from the telemetry log

@@ -4,6 +4,7 @@
 //! driver launch contract, telemetry logs, summaries and the paper's figures.
 //! The theorem tests of the law (`tests/controller_theory.rs`) run on it.
 
+pub mod arm;
 pub mod driver;
 pub mod ipc_run;
 pub mod log_trace;

@@ -27,6 +27,8 @@ pub enum ScenarioError {
     Plant { name: String, source: rtarm_plant_sim::PlantError },
     #[error("scenario {name}: plant.{section}.{source}")]
     PlantModel { name: String, section: &'static str, source: rtarm_model::ModelError },
+    #[error("scenario {name}: robot description {path}: {message}")]
+    Urdf { name: String, path: String, message: String },
     #[error("scenario {name}: name must be 1-64 characters of [A-Za-z0-9_-]")]
     BadName { name: String },
 }
