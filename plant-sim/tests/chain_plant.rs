@@ -160,17 +160,26 @@ fn start(n: usize, seed: u64, scale_q: f64, scale_qd: f64) -> (Vec<f64>, Vec<f64
     ((0..n).map(|_| scale_q * r.next()).collect(), (0..n).map(|_| scale_qd * r.next()).collect())
 }
 
+/// RK4 steps per 1 ms period in the conservation tests: one, so that the energy
+/// error measured is RK4's truncation error, reproducible to about 20 % when the
+/// start is perturbed by 1e-12 relative (these motions are chaotic). With the
+/// shipped 4 substeps it is 16x to 256x smaller and at the round-off level,
+/// where such a perturbation scatters it by up to 3.6x (measured: 2.4e-14 to
+/// 5.1e-14 relative for the free Panda, 7.5e-10 to 2.7e-9 for the falling one),
+/// too noisy for a 1.5x bound.
+const ENERGY_SUBSTEPS: u32 = 1;
+
 /// Gravity off, D = 0, tau = 0: (1/2) qd^T M qd is a constant of motion.
-/// Random 7-joint chain with a prismatic joint, qd0 up to 1.5 rad/s, 4 RK4
-/// substeps per 1 ms period: measured max relative drift over 10 s 3.13e-14
-/// (E0 = 0.599 J). Bound: 1.5x that.
+/// Random 7-joint chain with a prismatic joint, qd0 up to 1.5 rad/s: measured
+/// max relative drift over 10 s 2.63e-13 (E0 = 0.599 J; 2.40e-13 to 2.80e-13
+/// under 1e-12 perturbations of qd0). Bound: 1.5x the measured value.
 #[test]
 fn random_chain_free_motion_conserves_kinetic_energy() {
-    const BOUND: f64 = 4.7e-14;
+    const BOUND: f64 = 4.0e-13;
     let mut c = random_chain(7, true);
     c.set_gravity(Vector3::zeros());
     let (q0, qd0) = start(7, 11, 1.0, 1.5);
-    let mut p = ChainPlant::new(c, None, Vector3::zeros(), 4, &q0, &qd0).expect("plant");
+    let mut p = ChainPlant::new(c, None, Vector3::zeros(), ENERGY_SUBSTEPS, &q0, &qd0).expect("plant");
     let (e0, drift, moved) = drift_over_10_s(&mut p, kinetic);
     println!("random chain: E0 = {e0:.4} J, max relative kinetic-energy drift over 10 s {drift:.3e}, max |q - q0| {moved:.2}");
     assert!(e0 > 0.01, "E0 = {e0}");
@@ -179,14 +188,15 @@ fn random_chain_free_motion_conserves_kinetic_energy() {
 }
 
 /// The same on the Panda to panda_link8 (damping zeroed), from the ready pose
-/// with qd0 up to 1 rad/s: measured 4.22e-14 (E0 = 0.266 J). Bound: 1.5x that.
+/// with qd0 up to 1 rad/s: measured 4.94e-13 (E0 = 0.266 J; 4.82e-13 to
+/// 4.99e-13 perturbed). Bound: 1.5x the measured value.
 #[test]
 fn panda_free_motion_conserves_kinetic_energy() {
-    const BOUND: f64 = 6.3e-14;
+    const BOUND: f64 = 7.4e-13;
     let mut c = undamped(&panda());
     c.set_gravity(Vector3::zeros());
     let (_, qd0) = start(7, 5, 0.0, 1.0);
-    let mut p = ChainPlant::new(c, None, Vector3::zeros(), 4, &Q_READY, &qd0).expect("plant");
+    let mut p = ChainPlant::new(c, None, Vector3::zeros(), ENERGY_SUBSTEPS, &Q_READY, &qd0).expect("plant");
     let (e0, drift, moved) = drift_over_10_s(&mut p, kinetic);
     println!("panda: E0 = {e0:.4} J, max relative kinetic-energy drift over 10 s {drift:.3e}, max |q - q0| {moved:.2}");
     assert!(moved > 1.0, "the arm hardly moved: {moved}");
@@ -195,14 +205,15 @@ fn panda_free_motion_conserves_kinetic_energy() {
 
 /// Gravity on, D = 0, tau = 0: T + V with V = -sum m_i g . p_com,i is conserved.
 /// The Panda falls from the ready pose (qd0 up to 0.5 rad/s) and swings through
-/// for 10 s, reaching T_max = 79.3 J: measured max |E - E0| = 1.56e-7 J, 1.97e-9
-/// of T_max (the scale of the energy exchanged). Bound: 1.5x that.
+/// for 10 s, reaching T_max = 79.3 J: measured max |E - E0| = 3.6e-5 J, 4.60e-7
+/// of T_max (the scale of the energy exchanged; 3.66e-7 to 4.60e-7 perturbed).
+/// Bound: 1.5x the measured value.
 #[test]
 fn panda_falling_under_gravity_conserves_total_energy() {
-    const BOUND: f64 = 3.0e-9;
+    const BOUND: f64 = 6.9e-7;
     let c = undamped(&panda());
     let (_, qd0) = start(7, 9, 0.0, 0.5);
-    let mut p = ChainPlant::new(c, None, Vector3::zeros(), 4, &Q_READY, &qd0).expect("plant");
+    let mut p = ChainPlant::new(c, None, Vector3::zeros(), ENERGY_SUBSTEPS, &Q_READY, &qd0).expect("plant");
     let e0 = kinetic(&p) + potential(&p);
     let (mut drift, mut t_max): (f64, f64) = (0.0, 0.0);
     for _ in 0..10_000 {
@@ -216,14 +227,15 @@ fn panda_falling_under_gravity_conserves_total_energy() {
     assert!(drift / t_max < BOUND, "relative total-energy drift {:e} exceeds {BOUND:e}", drift / t_max);
 }
 
-/// The same on a random all-revolute chain: T_max = 61.7 J, measured max
-/// |E - E0| = 2.50e-8 J, 4.05e-10 of T_max. Bound: 1.5x that.
+/// The same on a random all-revolute chain: T_max = 59.8 J, measured max
+/// |E - E0| = 4.1e-6 J, 6.81e-8 of T_max (6.63e-8 to 6.81e-8 perturbed). Bound:
+/// 1.5x the measured value.
 #[test]
 fn random_chain_under_gravity_conserves_total_energy() {
-    const BOUND: f64 = 6.0e-10;
+    const BOUND: f64 = 1.0e-7;
     let c = random_chain(3, false);
     let (q0, qd0) = start(7, 4, 1.0, 0.5);
-    let mut p = ChainPlant::new(c, None, Vector3::zeros(), 4, &q0, &qd0).expect("plant");
+    let mut p = ChainPlant::new(c, None, Vector3::zeros(), ENERGY_SUBSTEPS, &q0, &qd0).expect("plant");
     let e0 = kinetic(&p) + potential(&p);
     let (mut drift, mut t_max): (f64, f64) = (0.0, 0.0);
     for _ in 0..10_000 {
