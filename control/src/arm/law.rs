@@ -88,6 +88,7 @@ pub struct ArmController {
     gt: DMatrix<f64>,
     kt: DMatrix<f64>,
     zn: DVector<f64>,
+    yv: DVector<f64>,
     ws: Workspace,
 }
 
@@ -194,6 +195,7 @@ impl ArmController {
             gt: DMatrix::zeros(n, p),
             kt: DMatrix::zeros(n, p),
             zn: DVector::zeros(n),
+            yv: DVector::zeros(n),
             ws,
             chain,
             cfg,
@@ -369,9 +371,11 @@ impl ArmController {
         let pi_full = self.expand(&self.pi_hat);
         let m_hat = self.chain.mass_matrix_of(q, &pi_full);
         let m_chol = chol_n(&m_hat, n).ok_or(ControlFault::SingularInertiaEstimate)?;
+        // Y_f phi_hat (gemv into a buffer sized in `new`: no allocation).
+        self.yv.gemv(1.0, &self.y_f, &self.pi_hat, 0.0);
         let mut yfp = JVec::zeros();
         for r in 0..n {
-            yfp[r] = self.y_f.row(r).transpose().dot(&self.pi_hat);
+            yfp[r] = self.yv[r];
         }
         let z: JVec = m_chol.solve(&(self.tau_f - yfp));
         // W = M_hat^-1 Y_f.
@@ -393,7 +397,10 @@ impl ArmController {
         let t_step = self.period_s;
         let (mut projection_active, mut projection_newton_steps) = (false, 0);
         if self.cfg.estimator.adapt {
-            self.gt.gemm(1.0, &self.w, &self.gamma, 0.0);
+            // G^T = W Gamma, column by column (gemm would allocate packing buffers).
+            for c in 0..p {
+                self.gt.column_mut(c).gemv(1.0, &self.w, &self.gamma.column(c), 0.0);
+            }
             let mut s = JMat::zeros();
             for r in 0..n {
                 for c in 0..n {
@@ -504,9 +511,10 @@ impl ArmController {
         // Mhat_dot = dM/dt(q, qd; phi_hat) + M(q, phi_hat_dot).
         let pi_dot_full = self.expand(&self.pi_dot);
         let m_hat_dot = self.chain.mass_matrix_dot_of(q, qd, &pi_full) + self.chain.mass_matrix_of(q, &pi_dot_full);
+        self.yv.gemv(1.0, &self.y_f, &self.pi_dot, 0.0);
         let mut yf_pd = JVec::zeros();
         for r in 0..n {
-            yf_pd[r] = self.y_f.row(r).transpose().dot(&self.pi_dot);
+            yf_pd[r] = self.yv[r];
         }
         let u2: JVec = (yf_pd + m_hat_dot * z) / alpha;
         // Eq. (26): tau = M_hat (J+ u1 + phi_N) + N_hat + u2, with N_hat = C qd + g + F qd at phi_hat.
