@@ -26,7 +26,7 @@ pub const MAX_POINTS: usize = 5000;
 pub const FONT: &str = "sans-serif";
 const FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
-const PALETTE: [RGBColor; 9] = [
+pub(crate) const PALETTE: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),
@@ -37,11 +37,11 @@ const PALETTE: [RGBColor; 9] = [
     RGBColor(227, 119, 194),
     RGBColor(127, 127, 127),
 ];
-const GREY: RGBColor = RGBColor(90, 90, 90);
-const LIMIT: RGBColor = RGBColor(200, 0, 0);
+pub(crate) const GREY: RGBColor = RGBColor(90, 90, 90);
+pub(crate) const LIMIT: RGBColor = RGBColor(200, 0, 0);
 
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-type DrawFn<'f> = dyn Fn(&Area) -> anyhow::Result<()> + 'f;
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub(crate) type DrawFn<'f> = dyn Fn(&Area) -> anyhow::Result<()> + 'f;
 
 /// Registers the embedded font as "sans-serif", once per process.
 pub fn ensure_font() -> anyhow::Result<()> {
@@ -91,7 +91,7 @@ pub fn write_figures(scenario: &Scenario, trace: &Trace, dir: &Path) -> anyhow::
 }
 
 /// Converts a plotters error (which borrows nothing, but is generic) into anyhow.
-fn plot_err<E: std::error::Error + Send + Sync + 'static>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
+pub(crate) fn plot_err<E: std::error::Error + Send + Sync + 'static>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
     anyhow::Error::new(e)
 }
 
@@ -109,18 +109,18 @@ struct Figures<'t> {
 }
 
 /// One line of a panel.
-struct Line {
-    label: String,
-    color: RGBColor,
-    dashed: bool,
-    points: Vec<(f64, f64)>,
+pub(crate) struct Line {
+    pub(crate) label: String,
+    pub(crate) color: RGBColor,
+    pub(crate) dashed: bool,
+    pub(crate) points: Vec<(f64, f64)>,
 }
 
 impl Line {
-    fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Line {
+    pub(crate) fn solid(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Line {
         Line { label: label.into(), color, dashed: false, points }
     }
-    fn dashed(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Line {
+    pub(crate) fn dashed(label: impl Into<String>, color: RGBColor, points: Vec<(f64, f64)>) -> Line {
         Line { label: label.into(), color, dashed: true, points }
     }
 }
@@ -303,17 +303,23 @@ impl<'t> Figures<'t> {
     }
 }
 
-type Chart<'a, 'b> = ChartContext<
+pub(crate) type Chart<'a, 'b> = ChartContext<
     'a,
     BitMapBackend<'b>,
     Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
 >;
 
 /// Width of the legend column to the right of a time panel, pixels.
-const LEGEND_W_PX: u32 = 200;
+pub(crate) const LEGEND_W_PX: u32 = 200;
 
 /// A panel over t in [0, t_end_s] with linear y and its legend in a column on the right.
-fn time_panel(area: &Area, lines: &[Line], y_desc: &str, t_end_s: f64, y: Option<Range<f64>>) -> anyhow::Result<()> {
+pub(crate) fn time_panel(
+    area: &Area,
+    lines: &[Line],
+    y_desc: &str,
+    t_end_s: f64,
+    y: Option<Range<f64>>,
+) -> anyhow::Result<()> {
     let (plot, side) = area.split_horizontally(area.dim_in_pixel().0.saturating_sub(LEGEND_W_PX));
     let y = y.unwrap_or_else(|| span(lines.iter().flat_map(|l| l.points.iter().map(|p| p.1))));
     let t = 0.0..t_end_s.max(1e-9);
@@ -364,7 +370,7 @@ fn log_panel(area: &Area, line: Line, y_desc: &str, t_end_s: f64) -> anyhow::Res
     side_legend(&side, std::slice::from_ref(&line))
 }
 
-fn draw_lines<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, lines: &[Line]) -> anyhow::Result<()> {
+pub(crate) fn draw_lines<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, lines: &[Line]) -> anyhow::Result<()> {
     for line in lines {
         let style = line.color.stroke_width(2);
         if line.dashed {
@@ -377,7 +383,7 @@ fn draw_lines<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, lines: &[Line]) -> anyhow::
 }
 
 /// The legend of `lines` (those with a label), top-down in `area`.
-fn side_legend(area: &Area, lines: &[Line]) -> anyhow::Result<()> {
+pub(crate) fn side_legend(area: &Area, lines: &[Line]) -> anyhow::Result<()> {
     const ROW_PX: i32 = 24;
     let entries: Vec<&Line> = lines.iter().filter(|l| !l.label.is_empty()).collect();
     if entries.is_empty() {
@@ -400,7 +406,7 @@ fn side_legend(area: &Area, lines: &[Line]) -> anyhow::Result<()> {
 }
 
 /// Tick labels with as many decimals as the tick step needs, and no "-0".
-fn tick_formatter(range: &Range<f64>) -> impl Fn(&f64) -> String {
+pub(crate) fn tick_formatter(range: &Range<f64>) -> impl Fn(&f64) -> String {
     let step = (range.end - range.start).abs() / 10.0;
     let decimals = if step > 0.0 { (-step.log10().floor()).clamp(0.0, 9.0) as usize } else { 1 };
     move |v: &f64| {
@@ -413,7 +419,7 @@ fn tick_formatter(range: &Range<f64>) -> impl Fn(&f64) -> String {
 }
 
 /// The range of the finite values, padded by 5 %; (0, 1) when there are none.
-fn span(values: impl Iterator<Item = f64>) -> Range<f64> {
+pub(crate) fn span(values: impl Iterator<Item = f64>) -> Range<f64> {
     let (lo, hi) =
         values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
