@@ -741,7 +741,9 @@ impl Chain {
     /// with `p = M qd`). Since `Mdot = C + C^T`, `-C^T qd = C qd - Mdot qd`:
     /// `Y_h = Y(q, qd, 0) - Y_md(q, qd, qd)`.
     pub fn h_regressor(&self, q: &JVec, qd: &JVec) -> Regressor {
-        self.regressor(q, qd, &JVec::zeros()) - self.mass_matrix_dot_regressor(q, qd, qd)
+        let mut y = self.regressor(q, qd, &JVec::zeros());
+        y -= self.mass_matrix_dot_regressor(q, qd, qd);
+        y
     }
 
     /// `J_dot(q, qd)` (3 x n, base frame) of [`Self::point_jacobian`]. Column j

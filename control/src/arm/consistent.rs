@@ -91,6 +91,14 @@ impl PseudoInertiaSet {
         pseudo_inertia(&link(x, i)) - self.floor
     }
 
+    /// Every slack positive semidefinite (to 1e-12 of the link's trace) and every friction >= 0.
+    pub fn contains(&self, x: &DVector<f64>) -> bool {
+        (0..self.n).all(|i| {
+            let s = self.slack(x, i);
+            s.symmetric_eigenvalues().min() >= -1e-12 * pseudo_inertia(&link(x, i)).trace().abs()
+        }) && (0..self.n).all(|i| x[LINK_PARAMS * self.n + i] >= 0.0)
+    }
+
     /// Every slack strictly positive (definite).
     pub fn contains_strictly(&self, x: &DVector<f64>) -> bool {
         (0..self.n).all(|i| Cholesky::new(self.slack(x, i)).is_some())
@@ -281,5 +289,393 @@ impl PseudoInertiaSet {
             }
             mu /= MU_FACTOR;
         }
+    }
+}
+
+/// Largest number of coordinates of a reduced projection (three links and two
+/// frictions); a larger active set falls back to the full projection.
+pub const MAX_REDUCED: usize = 3 * LINK_PARAMS + 2;
+/// The size of the common case: one link (and one friction).
+const SMALL_REDUCED: usize = LINK_PARAMS + 1;
+
+/// The constraints a reduced projection enforces: some links' pseudo-inertia
+/// margins and some joints' friction signs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ActiveSet {
+    /// Bit i: link i's `J_i - E > 0`; bit 16 + i: joint i's `f_i > 0`.
+    bits: u32,
+}
+
+impl ActiveSet {
+    pub fn link(&self, i: usize) -> bool {
+        self.bits & (1 << i) != 0
+    }
+    pub fn friction(&self, i: usize) -> bool {
+        self.bits & (1 << (16 + i)) != 0
+    }
+    pub fn is_empty(&self) -> bool {
+        self.bits == 0
+    }
+    fn dims(&self, n: usize) -> usize {
+        (0..n).filter(|&i| self.link(i)).count() * LINK_PARAMS + (0..n).filter(|&i| self.friction(i)).count()
+    }
+    pub fn union(self, other: ActiveSet) -> ActiveSet {
+        ActiveSet { bits: self.bits | other.bits }
+    }
+}
+
+impl PseudoInertiaSet {
+    /// The constraints x violates (not strictly satisfied).
+    pub fn violated(&self, x: &DVector<f64>) -> ActiveSet {
+        let mut bits = 0;
+        for i in 0..self.n {
+            if Cholesky::new(self.slack(x, i)).is_none() {
+                bits |= 1 << i;
+            }
+            if !(x[LINK_PARAMS * self.n + i] > 0.0) {
+                bits |= 1 << (16 + i);
+            }
+        }
+        ActiveSet { bits }
+    }
+
+    /// The projection of `p` onto the set in the metric `gamma_inv` (= Gamma^-1),
+    /// into `ws.x`: first on the constraints `p` violates only
+    /// ([`Self::project_reduced`], a projection of a few links' ten parameters);
+    /// when the lifted result violates another constraint, again with that one
+    /// added; the full projection ([`Self::project`]) when the active set
+    /// outgrows [`MAX_REDUCED`]. Either way the result is strictly inside the set
+    /// and satisfies the guarantee of [`Self::project`] for every point of the
+    /// set. Returns the Newton steps.
+    pub fn project_active(
+        &self,
+        p: &DVector<f64>,
+        gamma: &DMatrix<f64>,
+        gamma_inv: &DMatrix<f64>,
+        start: &DVector<f64>,
+        ws: &mut Workspace,
+    ) -> Result<u32, ProjectionFault> {
+        let mut active = self.violated(p);
+        let mut steps = 0;
+        for _ in 0..4 {
+            match self.project_reduced(active, p, gamma, start, ws) {
+                Ok(s) => {
+                    steps += s;
+                    let more = self.violated(&ws.x);
+                    if more.is_empty() {
+                        return Ok(steps);
+                    }
+                    active = active.union(more);
+                }
+                Err(_) => break,
+            }
+        }
+        Ok(steps + self.project(p, gamma_inv, start, ws)?)
+    }
+
+    /// The projection onto the constraints of `active` only, in the metric
+    /// H = Gamma^-1, through the Schur complement: for x_B = u fixed, the
+    /// minimum of `1/2 ||x - p||_H^2` over the other coordinates is
+    /// `1/2 (u - p_B)^T (Gamma_BB)^-1 (u - p_B)`, reached at
+    /// `x = p + Gamma_:B (Gamma_BB)^-1 (u - p_B)`. The barrier involves u only, so
+    /// the barrier problem reduces the same way for every mu: the log-barrier
+    /// Newton method and stopping rule of [`Self::project`] on the |B|-dimensional
+    /// u give exactly its iterates, and its guarantee holds for every q that
+    /// satisfies the constraints of `active` (a superset of the set, which holds
+    /// the true parameters). The caller checks the lifted result against the
+    /// other constraints. Fixed-size work: no allocation.
+    pub fn project_reduced(
+        &self,
+        active: ActiveSet,
+        p: &DVector<f64>,
+        gamma: &DMatrix<f64>,
+        start: &DVector<f64>,
+        ws: &mut Workspace,
+    ) -> Result<u32, ProjectionFault> {
+        let d = active.dims(self.n);
+        if d == 0 || d > MAX_REDUCED {
+            return Err(ProjectionFault::InfeasibleStart);
+        }
+        // Fixed sizes padded with identity past d: a small one for the common case.
+        if d <= SMALL_REDUCED {
+            self.project_reduced_in::<SMALL_REDUCED>(active, p, gamma, start, ws)
+        } else {
+            self.project_reduced_in::<MAX_REDUCED>(active, p, gamma, start, ws)
+        }
+    }
+
+    fn project_reduced_in<const R: usize>(
+        &self,
+        active: ActiveSet,
+        p: &DVector<f64>,
+        gamma: &DMatrix<f64>,
+        start: &DVector<f64>,
+        ws: &mut Workspace,
+    ) -> Result<u32, ProjectionFault> {
+        type V<const R: usize> = nalgebra::SVector<f64, R>;
+        type M<const R: usize> = nalgebra::SMatrix<f64, R, R>;
+        let n = self.n;
+        let d = active.dims(n);
+        // Selected coordinates: the links' ten, then the frictions.
+        let mut idx = [0usize; R];
+        
+        let mut k = 0;
+        for i in 0..n {
+            if active.link(i) {
+                for j in 0..LINK_PARAMS {
+                    idx[k + j] = LINK_PARAMS * i + j;
+                }
+                k += LINK_PARAMS;
+            }
+        }
+        let fric_from = k;
+        for i in 0..n {
+            if active.friction(i) {
+                idx[k] = LINK_PARAMS * n + i;
+                k += 1;
+            }
+        }
+        let mut g_bb = M::<R>::identity();
+        for a in 0..d {
+            for b in 0..d {
+                g_bb[(a, b)] = gamma[(idx[a], idx[b])];
+            }
+        }
+        let g_chol = Cholesky::new(g_bb).ok_or(ProjectionFault::NotPositiveDefinite)?;
+        let mut h = g_chol.inverse();
+        for a in d..R {
+            for b in 0..R {
+                h[(a, b)] = if a == b { 1.0 } else { 0.0 };
+                h[(b, a)] = if a == b { 1.0 } else { 0.0 };
+            }
+        }
+        let h = (h + h.transpose()) * 0.5;
+        let mut pb = V::<R>::zeros();
+        let mut u = V::<R>::zeros();
+        for a in 0..d {
+            pb[a] = p[idx[a]];
+            u[a] = start[idx[a]];
+        }
+        let link_block = |v: &V<R>, at: usize| LinkParams::from_column_slice(&v.as_slice()[at..at + LINK_PARAMS]);
+        let feasible = |v: &V<R>| -> bool {
+            let mut at = 0;
+            while at < fric_from {
+                if Cholesky::new(pseudo_inertia(&link_block(v, at)) - self.floor).is_none() {
+                    return false;
+                }
+                at += LINK_PARAMS;
+            }
+            (fric_from..d).all(|a| v[a] > 0.0)
+        };
+        if !feasible(&u) {
+            return Err(ProjectionFault::InfeasibleStart);
+        }
+        // The warm start on the verge of the boundary: 1e-6 of the way to the interior point.
+        let thin = {
+            let mut t = f64::INFINITY;
+            let mut at = 0;
+            while at < fric_from {
+                let j = pseudo_inertia(&link_block(&u, at));
+                t = t.min((j - self.floor).symmetric_eigenvalues().min() / j.trace().abs().max(1e-300));
+                at += LINK_PARAMS;
+            }
+            for a in fric_from..d {
+                t = t.min(u[a]);
+            }
+            t
+        };
+        if thin < 1e-9 {
+            for a in 0..d {
+                u[a] = (1.0 - 1e-6) * u[a] + 1e-6 * self.interior[idx[a]];
+            }
+        }
+        let dist = |v: &V<R>| {
+            let e = v - pb;
+            0.5 * (h * e).dot(&e)
+        };
+        let barrier = |v: &V<R>, mu: f64, grad: &mut V<R>, hess: &mut M<R>| -> f64 {
+            let mut val = 0.0;
+            let mut at = 0;
+            while at < fric_from {
+                let Some(c) = Cholesky::new(pseudo_inertia(&link_block(v, at)) - self.floor) else { return f64::INFINITY };
+                val -= 2.0 * (0..4).map(|q| c.l_dirty()[(q, q)].ln()).sum::<f64>();
+                let l_inv = c.l().try_inverse().unwrap_or_else(Matrix4::zeros);
+                let mut gk = [Matrix4::zeros(); LINK_PARAMS];
+                for q in 0..LINK_PARAMS {
+                    gk[q] = l_inv * self.basis[q] * l_inv.transpose();
+                }
+                for q in 0..LINK_PARAMS {
+                    grad[at + q] -= mu * gk[q].trace();
+                    for r in q..LINK_PARAMS {
+                        let t = gk[q].dot(&gk[r]);
+                        hess[(at + q, at + r)] += mu * t;
+                        if r != q {
+                            hess[(at + r, at + q)] += mu * t;
+                        }
+                    }
+                }
+                at += LINK_PARAMS;
+            }
+            for a in fric_from..d {
+                val -= v[a].ln();
+                grad[a] -= mu / v[a];
+                hess[(a, a)] += mu / (v[a] * v[a]);
+            }
+            val
+        };
+        let nu = ((fric_from / LINK_PARAMS) * 4 + (d - fric_from)) as f64;
+        let d0 = dist(&u);
+        let mut steps = 0u32;
+        if d0 > 0.0 {
+            let mut mu = d0 / nu;
+            let mu_final = mu * REL_GAP;
+            'outer: loop {
+                loop {
+                    let mut grad = h * (u - pb);
+                    let mut hess = h;
+                    let b = barrier(&u, mu, &mut grad, &mut hess);
+                    let chol = Cholesky::new(hess).ok_or(ProjectionFault::NotPositiveDefinite)?;
+                    let dx = -chol.solve(&grad);
+                    let decrement_sq = -grad.dot(&dx);
+                    steps += 1;
+                    if steps > MAX_NEWTON_STEPS {
+                        return Err(ProjectionFault::NoConvergence);
+                    }
+                    if decrement_sq <= 1e-3 * mu || dx.amax() <= 1e-15 * u.amax() {
+                        let un = u + dx;
+                        if feasible(&un) {
+                            u = un;
+                        }
+                        break;
+                    }
+                    let f0 = dist(&u) + mu * b;
+                    let mut t = 1.0;
+                    let t_min = 1.0 / (1.0 + (decrement_sq / mu).sqrt());
+                    loop {
+                        let un = u + dx * t;
+                        if feasible(&un) {
+                            let mut g2 = V::<R>::zeros();
+                            let mut h2 = M::<R>::zeros();
+                            let fn_ = dist(&un) + mu * barrier(&un, 1.0, &mut g2, &mut h2);
+                            if fn_ <= f0 - 0.25 * t * decrement_sq || t <= t_min {
+                                u = un;
+                                break;
+                            }
+                        } else if t <= t_min {
+                            return Err(ProjectionFault::NoConvergence);
+                        }
+                        t = (t * 0.5).max(t_min);
+                    }
+                }
+                let moved_sq = 2.0 * dist(&u);
+                if 2.0 * mu * nu <= 0.5 * moved_sq || mu <= mu_final {
+                    break 'outer;
+                }
+                mu /= MU_FACTOR;
+            }
+        }
+        // Lift: x = p + Gamma_:B y, y = (Gamma_BB)^-1 (u - p_B).
+        let y = h * (u - pb);
+        ws.x.copy_from(p);
+        for a in 0..d {
+            ws.x.axpy(y[a], &gamma.column(idx[a]), 1.0);
+        }
+        // The selected coordinates are u exactly (round-off of the lift aside).
+        for a in 0..d {
+            ws.x[idx[a]] = u[a];
+        }
+        Ok(steps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A symmetric positive definite metric with couplings between the links.
+    fn metric(p: usize) -> DMatrix<f64> {
+        let a = DMatrix::from_fn(p, p, |i, j| (((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.5) * 0.3);
+        &a * a.transpose() + DMatrix::identity(p, p) * 0.5
+    }
+
+    /// The guarantee of `project` for points q of the set:
+    /// ||x - q||_H^2 <= ||p - q||_H^2 - 1/2 ||p - x||_H^2.
+    fn assert_guarantee(h: &DMatrix<f64>, p: &DVector<f64>, x: &DVector<f64>, q: &DVector<f64>) {
+        let n2 = |v: DVector<f64>| (h * &v).dot(&v);
+        let lhs = n2(x - q);
+        let rhs = n2(p - q) - 0.5 * n2(p - x);
+        assert!(lhs <= rhs * (1.0 + 1e-9) + 1e-15, "||x - q||^2 = {lhs} > {rhs}");
+    }
+
+    fn points_of_the_set(set: &PseudoInertiaSet) -> Vec<DVector<f64>> {
+        let c = set.interior_point();
+        let mut out = vec![c.clone() * 2.0, c.clone() * 1.1];
+        // A link at its floor: a point mass 0.2 m out along x plus the margin.
+        let mut q = c.clone();
+        let r = nalgebra::Vector4::new(0.2, 0.0, 0.0, 1.0);
+        let j = r * r.transpose() * 0.8 + set.floor;
+        q.rows_mut(0, LINK_PARAMS).copy_from(&rtarm_model::chain::link_params_of_pseudo_inertia(&j));
+        out.push(q);
+        out
+    }
+
+    #[test]
+    fn reduced_projection_is_feasible_and_keeps_the_guarantee() {
+        let set = PseudoInertiaSet::new(3, 1e-4, 1e-3);
+        let p_dim = set.params();
+        let gamma = metric(p_dim);
+        let h = gamma.clone().try_inverse().unwrap();
+        let start = set.interior_point();
+        // Link 3 given a negative mass and a first moment its mass cannot carry.
+        let mut target = start.clone();
+        target[20] = -0.2;
+        target[21] = 0.3;
+        let active = set.violated(&target);
+        assert!(active.link(2) && !active.link(0) && !active.link(1));
+        let mut ws = Workspace::new(p_dim);
+        set.project_active(&target, &gamma, &h, &start, &mut ws).unwrap();
+        let x = ws.x.clone();
+        assert!(set.contains_strictly(&x));
+        for q in points_of_the_set(&set) {
+            assert!(set.contains(&q));
+            assert_guarantee(&h, &target, &x, &q);
+        }
+        // The full projection meets the same guarantee (a different point of the
+        // central path: its barrier has more terms).
+        set.project(&target, &h, &start, &mut ws).unwrap();
+        for q in points_of_the_set(&set) {
+            assert_guarantee(&h, &target, &ws.x, &q);
+        }
+    }
+
+    #[test]
+    fn a_friction_below_zero_is_projected_on_its_own() {
+        let set = PseudoInertiaSet::new(2, 1e-4, 1e-3);
+        let p_dim = set.params();
+        let gamma = metric(p_dim);
+        let h = gamma.clone().try_inverse().unwrap();
+        let start = set.interior_point();
+        let mut target = start.clone();
+        target[21] = -0.5;
+        let active = set.violated(&target);
+        assert!(active.friction(1) && !active.friction(0) && !active.link(0) && !active.link(1));
+        let mut ws = Workspace::new(p_dim);
+        let steps = set.project_active(&target, &gamma, &h, &start, &mut ws).unwrap();
+        assert!(steps > 0);
+        assert!(set.contains_strictly(&ws.x));
+        for q in points_of_the_set(&set) {
+            assert_guarantee(&h, &target, &ws.x, &q);
+        }
+    }
+
+    #[test]
+    fn a_start_outside_the_constraints_is_refused() {
+        let set = PseudoInertiaSet::new(2, 1e-4, 1e-3);
+        let gamma = metric(set.params());
+        let mut bad = set.interior_point();
+        bad[0] = -1.0;
+        let active = set.violated(&bad);
+        let mut ws = Workspace::new(set.params());
+        assert_eq!(set.project_reduced(active, &bad, &gamma, &bad, &mut ws), Err(ProjectionFault::InfeasibleStart));
     }
 }

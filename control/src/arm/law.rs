@@ -330,10 +330,12 @@ impl ArmController {
         // Pdot = -alpha P + alpha (Y_h - alpha Y_p), P(t0) = -alpha Y_p(t0).
         let yp = self.chain.momentum_regressor(q, qd);
         let yh = self.chain.h_regressor(q, qd);
-        let input = yh - yp * alpha;
-        let mut p_input = std::mem::take(&mut self.p_input);
-        self.compact_rows(&input, &mut p_input, alpha);
-        self.p_input = p_input;
+        for c in 0..p {
+            let fc = full_col(n, c);
+            for r in 0..n {
+                self.p_input[(r, c)] = alpha * (yh[(r, fc)] - alpha * yp[(r, fc)]);
+            }
+        }
         if !self.anchored {
             self.t0_s = t_s;
             self.start = state.x;
@@ -378,15 +380,16 @@ impl ArmController {
             yfp[r] = self.yv[r];
         }
         let z: JVec = m_chol.solve(&(self.tau_f - yfp));
-        // W = M_hat^-1 Y_f.
+        // W = M_hat^-1 Y_f, with M_hat^-1 formed once (n x n).
+        let m_inv = m_chol.inverse();
         for c in 0..p {
-            let mut col = JVec::zeros();
+            let col = self.y_f.column(c);
             for r in 0..n {
-                col[r] = self.y_f[(r, c)];
-            }
-            let s = m_chol.solve(&col);
-            for r in 0..n {
-                self.w[(r, c)] = s[r];
+                let mut acc = 0.0;
+                for k in 0..n {
+                    acc += m_inv[(r, k)] * col[k];
+                }
+                self.w[(r, c)] = acc;
             }
         }
 
@@ -397,9 +400,20 @@ impl ArmController {
         let t_step = self.period_s;
         let (mut projection_active, mut projection_newton_steps) = (false, 0);
         if self.cfg.estimator.adapt {
-            // G^T = W Gamma, column by column (gemm would allocate packing buffers).
-            for c in 0..p {
-                self.gt.column_mut(c).gemv(1.0, &self.w, &self.gamma.column(c), 0.0);
+            // G^T = W Gamma (gemm would allocate packing buffers): on the column-major
+            // storage, column c of G^T accumulates W's column k times Gamma[k, c].
+            {
+                let (w, gam, gt) = (self.w.as_slice(), self.gamma.as_slice(), self.gt.as_mut_slice());
+                for c in 0..p {
+                    let out = &mut gt[c * n..(c + 1) * n];
+                    out.fill(0.0);
+                    for k in 0..p {
+                        let g = gam[c * p + k];
+                        for (o, &wv) in out.iter_mut().zip(&w[k * n..(k + 1) * n]) {
+                            *o += wv * g;
+                        }
+                    }
+                }
             }
             let mut s = JMat::zeros();
             for r in 0..n {
@@ -409,15 +423,16 @@ impl ArmController {
                 s[(r, r)] += 1.0 / t_step;
             }
             let s = (s + s.transpose()) * 0.5;
-            let s_chol = chol_n(&s, n).ok_or(ControlFault::InformationNotPositiveDefinite)?;
+            let s_inv = chol_n(&s, n).ok_or(ControlFault::InformationNotPositiveDefinite)?.inverse();
+            // K^T = S^-1 G^T.
             for c in 0..p {
-                let mut col = JVec::zeros();
+                let col = self.gt.column(c);
                 for r in 0..n {
-                    col[r] = self.gt[(r, c)];
-                }
-                let k = s_chol.solve(&col);
-                for r in 0..n {
-                    self.kt[(r, c)] = k[r];
+                    let mut acc = 0.0;
+                    for k in 0..n {
+                        acc += s_inv[(r, k)] * col[k];
+                    }
+                    self.kt[(r, c)] = acc;
                 }
             }
             for r in 0..n {
@@ -425,16 +440,33 @@ impl ArmController {
             }
             self.pi_next.copy_from(&self.pi_hat);
             self.pi_next.gemv_tr(1.0, &self.kt, &self.zn, 1.0);
-            self.gamma.gemm_tr(-1.0, &self.kt, &self.gt, 1.0);
-            self.gamma_inv.gemm_tr(t_step, &self.w, &self.w, 1.0);
-            symmetrise(&mut self.gamma);
-            symmetrise(&mut self.gamma_inv);
+            // Gamma -= K G^T (= G S^-1 G^T, symmetric) and Gamma^-1 += T W^T W, on the upper
+            // triangle and mirrored, so both stay exactly symmetric. Columns of K^T, G^T and W
+            // are contiguous n-vectors.
+            {
+                let (kt, gt, w) = (self.kt.as_slice(), self.gt.as_slice(), self.w.as_slice());
+                let (gam, ginv) = (self.gamma.as_mut_slice(), self.gamma_inv.as_mut_slice());
+                for j in 0..p {
+                    let (gj, wj) = (&gt[j * n..(j + 1) * n], &w[j * n..(j + 1) * n]);
+                    for i in 0..=j {
+                        let (ki, wi) = (&kt[i * n..(i + 1) * n], &w[i * n..(i + 1) * n]);
+                        let (mut kg, mut ww) = (0.0, 0.0);
+                        for r in 0..n {
+                            kg += ki[r] * gj[r];
+                            ww += wi[r] * wj[r];
+                        }
+                        let g = gam[j * p + i] - kg;
+                        gam[j * p + i] = g;
+                        gam[i * p + j] = g;
+                        let h = ginv[j * p + i] + t_step * ww;
+                        ginv[j * p + i] = h;
+                        ginv[i * p + j] = h;
+                    }
+                }
+            }
             // Remark 4: projection onto the consistent set in the metric Gamma^-1.
             if !self.set.contains_strictly(&self.pi_next) {
-                let steps = self
-                    .set
-                    .project(&self.pi_next, &self.gamma_inv, &self.pi_hat, &mut self.ws)
-                    .map_err(ControlFault::Projection)?;
+                let steps = self.project()?;
                 self.pi_next.copy_from(&self.ws.x);
                 projection_active = true;
                 projection_newton_steps = steps;
@@ -546,14 +578,14 @@ impl ArmController {
     }
 }
 
-/// A <- (A + A^T)/2 in place.
-fn symmetrise(a: &mut DMatrix<f64>) {
-    let k = a.nrows();
-    for i in 0..k {
-        for j in (i + 1)..k {
-            let v = 0.5 * (a[(i, j)] + a[(j, i)]);
-            a[(i, j)] = v;
-            a[(j, i)] = v;
-        }
+impl ArmController {
+    /// Remark 4: the least-squares step `pi_next` onto the consistent set in the
+    /// metric Gamma^-1, into `ws.x`. First on the constraints it violates only
+    /// (super::consistent::PseudoInertiaSet::project_reduced, a projection of a
+    /// few links' ten parameters); when the lifted result violates another
+    /// constraint, again with that one added; the full projection when the
+    /// active set outgrows the reduced one.
+    fn project(&mut self) -> Result<u32, ControlFault> {
+        self.set.project_active(&self.pi_next, &self.gamma, &self.gamma_inv, &self.pi_hat, &mut self.ws).map_err(ControlFault::Projection)
     }
 }
