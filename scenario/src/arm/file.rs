@@ -44,15 +44,33 @@ pub struct ArmPlantConfig {
     pub payload: Option<PayloadConfig>,
 }
 
-/// Torque limits: each joint's URDF `<limit effort>` times `effort-fraction`.
+/// Torque limits: each joint's URDF `<limit effort>` times `effort-fraction`,
+/// or `torque-max-nm` (one per joint) for a URDF without effort limits.
 /// A demand above the limit is saturated to it, counted per tick and
 /// reported (never silently); with `fault-on-saturation` the run ends instead.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct ArmSafety {
+    #[serde(default = "one")]
     pub effort_fraction: f64,
     #[serde(default)]
+    pub torque_max_nm: Option<Vec<f64>>,
+    #[serde(default)]
     pub fault_on_saturation: bool,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl ArmSafety {
+    /// The torque limit of each joint of `chain`.
+    pub fn limits(&self, chain: &Chain) -> Vec<f64> {
+        match &self.torque_max_nm {
+            Some(v) => v.clone(),
+            None => chain.joints().iter().map(|j| j.effort * self.effort_fraction).collect(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -135,8 +153,18 @@ impl ArmScenario {
         }
         let f = self.safety.effort_fraction;
         range("safety.effort-fraction", f, f > 0.0 && f <= 1.0, "must lie in (0, 1]: torque limits are a fraction of the URDF's effort limits")?;
-        for j in chain.joints() {
-            range("URDF <limit effort>", j.effort, j.effort > 0.0, "every joint needs a finite positive effort limit (the torque limit)")?;
+        match &self.safety.torque_max_nm {
+            Some(v) => {
+                range("safety.torque-max-nm (entries)", v.len() as f64, v.len() == n, "needs one entry per moving joint of the chain")?;
+                for &t in v {
+                    range("safety.torque-max-nm[]", t, t > 0.0 && t <= 1e5, "must lie in (0, 1e5] N m")?;
+                }
+            }
+            None => {
+                for j in chain.joints() {
+                    range("URDF <limit effort>", j.effort, j.effort > 0.0, "every joint needs a finite positive effort limit (the torque limit), or set safety.torque-max-nm")?;
+                }
+            }
         }
         let lower: Vec<f64> = chain.joints().iter().map(|j| j.lower).collect();
         let upper: Vec<f64> = chain.joints().iter().map(|j| j.upper).collect();

@@ -65,7 +65,7 @@ pub fn run_arm_with(s: &LoadedArmScenario, mut observe: impl FnMut(&ArmControlle
     let sc = &s.scenario;
     let n = s.chain.n();
     let m = sc.controller.task.kind.dims();
-    let limit: Vec<f64> = s.chain.joints().iter().map(|j| j.effort * sc.safety.effort_fraction).collect();
+    let limit: Vec<f64> = sc.safety.limits(&s.chain);
     let ticks = sc.ticks();
     let period_s = sc.controller.period_s();
     let mut samples = Vec::with_capacity(ticks as usize);

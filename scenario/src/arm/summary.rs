@@ -54,7 +54,8 @@ pub struct ArmSummary {
     pub max_torque_nm: f64,
     /// max |tau_k - tau_k-1| / T after the first 10 ms.
     pub max_torque_rate_nm_per_s: f64,
-    /// Largest |tau_i| / effort limit_i of the torque the law demanded.
+    /// Largest |tau_i| / limit_i of the torque the law demanded (limit_i: the torque
+    /// limit of `[safety]`, the URDF's effort limit by default).
     pub max_torque_ratio: f64,
     /// Ticks at which a demand was saturated to the torque limit.
     pub saturated_ticks: usize,
@@ -97,7 +98,7 @@ impl ArmSummary {
                 margins[i] = margins[i].min(m);
                 out |= m < -LIMIT_TOLERANCE;
                 max_tau = max_tau.max(smp.tau[i].abs());
-                max_ratio = max_ratio.max(smp.tau_law[i].abs() / (trace.effort_limit[i] / sc.safety.effort_fraction));
+                max_ratio = max_ratio.max(smp.tau_law[i].abs() / trace.effort_limit[i]);
             }
             violations += out as usize;
             if let Some(p) = prev {
