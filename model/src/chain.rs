@@ -746,6 +746,37 @@ impl Chain {
         y
     }
 
+    /// `dJ/dq_k` (3 x n, base frame) of [`Self::point_jacobian`] for every k (zero
+    /// past n). For a revolute joint k every body from k on turns about z_k:
+    /// column j's derivative is `z_k x c_j` for k <= j (Jacobi's identity on
+    /// `z_j x (p - o_j)`), and `z_j x c_k` (revolute j) or 0 (prismatic j) for
+    /// k > j, where only the point moves. For a prismatic joint k nothing turns:
+    /// column j's derivative is `z_j x z_k` (revolute j, k > j) or 0.
+    pub fn point_jacobian_derivatives(&self, q: &JVec, offset: &Vector3<f64>) -> [PosJacobian; MAX_JOINTS] {
+        let n = self.n();
+        let fk = self.forward_kinematics(q);
+        let jac = self.point_jacobian(q, offset);
+        let mut z = [Vector3::zeros(); MAX_JOINTS];
+        for j in 0..n {
+            z[j] = fk[j].rotation * self.axis[j];
+        }
+        let mut out = [PosJacobian::zeros(); MAX_JOINTS];
+        for k in 0..n {
+            for j in 0..n {
+                let cj = jac.column(j).into_owned();
+                let col = match (self.kind[k], self.kind[j]) {
+                    (JointKind::Revolute, _) if k <= j => z[k].cross(&cj),
+                    (JointKind::Revolute, JointKind::Revolute) => z[j].cross(&jac.column(k).into_owned()),
+                    (JointKind::Revolute, JointKind::Prismatic) => Vector3::zeros(),
+                    (JointKind::Prismatic, JointKind::Revolute) if k > j => z[j].cross(&z[k]),
+                    (JointKind::Prismatic, _) => Vector3::zeros(),
+                };
+                out[k].set_column(j, &col);
+            }
+        }
+        out
+    }
+
     /// `J_dot(q, qd)` (3 x n, base frame) of [`Self::point_jacobian`]. Column j
     /// of J is `z_j x (p - o_j)` (revolute) or `z_j` (prismatic); with body j's
     /// angular velocity `w_j` and origin velocity `o_dot_j` (base frame),

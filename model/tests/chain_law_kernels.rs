@@ -165,3 +165,26 @@ fn pseudo_inertia_round_trips_and_is_psd_for_real_links() {
     let tri = LinkParams::from_column_slice(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.2, 0.0, 0.2]);
     assert!(pseudo_inertia(&tri).symmetric_eigenvalues().min() < 0.0);
 }
+
+#[test]
+fn jacobian_derivatives_match_central_differences() {
+    for c in [panda(), mixed()] {
+        let n = c.n();
+        let mut rng = Rng(0x5eed_0003);
+        let off = Vector3::new(0.02, 0.01, -0.03);
+        for _ in 0..20 {
+            let q = rng.vec(n, 2.0);
+            let d = c.point_jacobian_derivatives(&q, &off);
+            let h = 1e-6;
+            for k in 0..n {
+                let mut e = JVec::zeros();
+                e[k] = h;
+                let fd = (c.point_jacobian(&(q + e), &off) - c.point_jacobian(&(q - e), &off)) / (2.0 * h);
+                assert!((fd - d[k]).norm() <= 1e-8 * d[k].norm().max(1.0), "dJ/dq_{k}: {} vs {}", d[k], fd);
+            }
+            for k in n..MAX_JOINTS {
+                assert_eq!(d[k].norm(), 0.0);
+            }
+        }
+    }
+}

@@ -231,3 +231,45 @@ fn two_runs_are_bit_identical() {
     assert_eq!(a.samples.len(), 1001);
     assert_eq!(a.samples, b.samples);
 }
+
+/// The manipulability sub-task (Remark 7): its gradient against central
+/// differences of beta = sqrt(det(J J^T)), and on the Panda (15 s, one period of
+/// the path) it raises the smallest and the mean manipulability after 1 s against
+/// no sub-task, while the task is still tracked.
+#[test]
+fn manipulability_gradient_and_sub_task() {
+    use rtarm_control::arm::SubtaskConfig;
+    let s = panda(1000.0, 15.0, false);
+    let law = ArmController::new(s.scenario.controller.clone(), s.chain.clone(), None).unwrap();
+    let mut q = rtarm_model::chain::JVec::zeros();
+    for (i, v) in s.scenario.initial.q_rad.iter().enumerate() {
+        q[i] = *v + 0.1 * (i as f64 - 3.0);
+    }
+    let (b0, g) = law.manipulability(&q).unwrap();
+    for k in 0..7 {
+        let mut e = rtarm_model::chain::JVec::zeros();
+        e[k] = 1e-6;
+        let fd = (law.manipulability(&(q + e)).unwrap().0 - law.manipulability(&(q - e)).unwrap().0) / 2e-6;
+        assert!((fd - g[k]).abs() <= 1e-8 * b0.max(g.amax()), "d beta/dq_{k}: {} vs {fd}", g[k]);
+    }
+    let stats = |sub: SubtaskConfig| {
+        let mut s = panda(1000.0, 15.0, false);
+        s.scenario.controller.subtask = sub;
+        // The path keeps the Panda far from singular (beta >= 0.076); the null-space motion
+        // gets a strong gain: k_s = 100 (measured with / without: min beta 0.07660 / 0.07643,
+        // mean 0.1258 / 0.1234, late error 0.30 / 0.27 mm; k_s = 2 changes beta by 0.3 %).
+        s.scenario.controller.gains.k_s = 100.0;
+        let law = ArmController::new(s.scenario.controller.clone(), s.chain.clone(), None).unwrap();
+        let tr = rtarm_scenario::arm::run_arm(&s).unwrap();
+        assert!(tr.fault.is_none(), "{:?}", tr.fault);
+        let b: Vec<f64> = tr.samples.iter().filter(|x| x.telemetry.t_s >= 1.0).map(|x| law.manipulability(&x.plant.q).unwrap().0).collect();
+        let late = tr.samples.iter().filter(|x| x.telemetry.t_s >= 5.0).map(|x| x.telemetry.e.norm()).fold(0.0, f64::max);
+        (b.iter().copied().fold(f64::INFINITY, f64::min), b.iter().sum::<f64>() / b.len() as f64, late)
+    };
+    let with = stats(SubtaskConfig::Manipulability);
+    let without = stats(SubtaskConfig::None);
+    println!("manipulability min/mean/late-error: with {with:?}, without {without:?}");
+    assert!(with.0 > without.0, "min manipulability {} vs {}", with.0, without.0);
+    assert!(with.1 > without.1, "mean manipulability {} vs {}", with.1, without.1);
+    assert!(with.2 <= 2e-3, "the task is still tracked: {} m", with.2);
+}

@@ -69,6 +69,9 @@ pub enum SubtaskConfig {
     /// Joint-limit avoidance: beta = prod_i b_i(theta_i), the limits those of
     /// the arm (the URDF's, or the scenario's override).
     JointLimits { scale: LimitScale },
+    /// Singularity avoidance (Remark 7): beta = sqrt(det(J J^T)), the task
+    /// Jacobian's manipulability.
+    Manipulability,
     /// No sub-task: g = 0 (Eq. 60 with k_s = 0), whatever k_s says.
     None,
 }
@@ -77,6 +80,7 @@ impl SubtaskConfig {
     pub fn name(&self) -> &'static str {
         match self {
             SubtaskConfig::JointLimits { .. } => "joint-limits",
+            SubtaskConfig::Manipulability => "manipulability",
             SubtaskConfig::None => "none",
         }
     }

@@ -135,7 +135,7 @@ impl ArmController {
         let p = (LINK_PARAMS + 1) * n;
         let scale = match cfg.subtask {
             SubtaskConfig::JointLimits { scale } => scale,
-            SubtaskConfig::None => super::config::LimitScale::HalfRange,
+            SubtaskConfig::Manipulability | SubtaskConfig::None => super::config::LimitScale::HalfRange,
         };
         let limits = Limits::new(n, &lo, &hi, scale);
         let e = &cfg.estimator;
@@ -282,6 +282,44 @@ impl ArmController {
             a[i] = -amp * w * w * s;
         }
         (x, v, a)
+    }
+
+    /// The task Jacobian's manipulability `beta = sqrt(det(J J^T))` (Remark 7) and
+    /// its gradient, `d beta / d q_k = beta tr((J J^T)^-1 J (dJ/dq_k)^T)`; `None`
+    /// at a singularity.
+    pub fn manipulability(&self, q: &JVec) -> Option<(f64, JVec)> {
+        let m = self.m;
+        let j3 = self.chain.point_jacobian(q, &self.offset);
+        let dj = self.chain.point_jacobian_derivatives(q, &self.offset);
+        let mut j = TaskJac::zeros();
+        for r in 0..m {
+            j.set_row(r, &j3.row(r));
+        }
+        let mut a = j * j.transpose();
+        for r in m..3 {
+            a[(r, r)] = 1.0;
+        }
+        let det = a.determinant();
+        if !(det > 0.0) {
+            return None;
+        }
+        let beta = det.sqrt();
+        let mut a_inv = a.try_inverse()?;
+        for r in m..3 {
+            a_inv[(r, r)] = 0.0;
+        }
+        let b = a_inv * j;
+        let mut grad = JVec::zeros();
+        for k in 0..self.n {
+            let mut acc = 0.0;
+            for r in 0..m {
+                for c in 0..self.n {
+                    acc += b[(r, c)] * dj[k][(r, c)];
+                }
+            }
+            grad[k] = beta * acc;
+        }
+        Some((beta, grad))
     }
 
     /// Tells the law which torque was applied over the coming period
@@ -519,6 +557,28 @@ impl ArmController {
                 let gv: JVec = st.j_s * (-g.k_s * st.y_a);
                 let gd: JVec = (st.hess_y_a * qd * st.y_a + st.j_s * st.j_s.dot(qd)) * (-g.k_s);
                 (st.beta, st.y_a, gv, gd)
+            }
+            SubtaskConfig::Manipulability => {
+                // Remark 7: beta = sqrt(det(J J^T)); y_a = exp(-k_y beta) (Eq. 56),
+                // J_s^T = -k_y y_a grad beta (Eq. 58). d/dt J_s^T = H_ya qd with
+                // H_ya qd = k_y^2 y_a grad beta (grad beta . qd) - k_y y_a (H_beta qd),
+                // H_beta qd by central differences of the analytic gradient along qd.
+                let (beta, gb) = self.manipulability(q).ok_or(ControlFault::KinematicSingularity)?;
+                let speed = qd.norm();
+                let h_qd = if speed > 0.0 {
+                    let h = 1e-6 / speed;
+                    let (_, gp) = self.manipulability(&(q + qd * h)).ok_or(ControlFault::KinematicSingularity)?;
+                    let (_, gm) = self.manipulability(&(q - qd * h)).ok_or(ControlFault::KinematicSingularity)?;
+                    (gp - gm) / (2.0 * h)
+                } else {
+                    JVec::zeros()
+                };
+                let y_a = (-g.k_y * beta).exp();
+                let j_s = gb * (-g.k_y * y_a);
+                let hya_qd = gb * (g.k_y * g.k_y * y_a * gb.dot(qd)) - h_qd * (g.k_y * y_a);
+                let gv: JVec = j_s * (-g.k_s * y_a);
+                let gd: JVec = (hya_qd * y_a + j_s * j_s.dot(qd)) * (-g.k_s);
+                (beta, y_a, gv, gd)
             }
             SubtaskConfig::None => (0.0, 1.0, JVec::zeros(), JVec::zeros()),
         };
