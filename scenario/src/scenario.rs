@@ -35,6 +35,18 @@ pub enum ScenarioError {
 
 pub use rtarm_plant_sim::config::{InitialState, PlantConfig};
 
+/// The text of a scenario file: a regular file of at most the config size bound
+/// (the project's one config reader), with errors naming the path.
+pub fn read_scenario_text(path: &Path) -> Result<String, ScenarioError> {
+    use rtarm_ipc::config_file::{read_config_text, ReadError, MAX_CONFIG_BYTES};
+    let p = path.display().to_string();
+    read_config_text(path).map_err(|e| match e {
+        ReadError::Io(source) => ScenarioError::Io { path: p.clone(), source },
+        ReadError::NotRegular(kind) => ScenarioError::NotRegular { path: p.clone(), kind },
+        ReadError::TooLarge(len) => ScenarioError::TooLarge { path: p, len, max: MAX_CONFIG_BYTES },
+    })
+}
+
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
@@ -53,14 +65,8 @@ pub struct Scenario {
 
 impl Scenario {
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        use rtarm_ipc::config_file::{read_config_text, ReadError, MAX_CONFIG_BYTES};
-        let p = path.display().to_string();
-        let text = read_config_text(path).map_err(|e| match e {
-            ReadError::Io(source) => ScenarioError::Io { path: p.clone(), source },
-            ReadError::NotRegular(kind) => ScenarioError::NotRegular { path: p.clone(), kind },
-            ReadError::TooLarge(len) => ScenarioError::TooLarge { path: p.clone(), len, max: MAX_CONFIG_BYTES },
-        })?;
-        Self::parse(&text, &p)
+        let text = read_scenario_text(path)?;
+        Self::parse(&text, &path.display().to_string())
     }
 
     pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {

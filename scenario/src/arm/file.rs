@@ -99,13 +99,8 @@ pub struct LoadedArmScenario {
 impl ArmScenario {
     /// Reads and validates a scenario file and the URDF it names.
     pub fn load(path: &Path) -> Result<LoadedArmScenario, ScenarioError> {
-        use rtarm_ipc::config_file::{read_config_text, ReadError, MAX_CONFIG_BYTES};
         let p = path.display().to_string();
-        let text = read_config_text(path).map_err(|e| match e {
-            ReadError::Io(source) => ScenarioError::Io { path: p.clone(), source },
-            ReadError::NotRegular(kind) => ScenarioError::NotRegular { path: p.clone(), kind },
-            ReadError::TooLarge(len) => ScenarioError::TooLarge { path: p.clone(), len, max: MAX_CONFIG_BYTES },
-        })?;
+        let text = crate::scenario::read_scenario_text(path)?;
         let s: ArmScenario = toml::from_str(&text).map_err(|source| ScenarioError::Parse { path: p.clone(), source })?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let urdf_path = dir.join(&s.robot.urdf);
