@@ -37,3 +37,23 @@ fn paper_scenario_through_the_urdf_model_stays_inside_the_limits_and_tracks() {
     assert!(general.max_torque_nm <= 1.5 * 7.7, "{}", general.max_torque_nm);
     assert_eq!(general.saturated_ticks, 0);
 }
+
+/// k_s = 0 (Figs. 5-6) through the general model, and what the sub-task does there:
+/// measured late error 0.090 mm (closed form 0.320 mm), min beta after 1 s 0.0798
+/// (closed form 0.0572) against 0.5416 with k_s = 2, no tick outside the limits.
+#[test]
+fn without_the_sub_task_beta_falls_through_the_urdf_model_too() {
+    let run = |f: &str| {
+        let s = ArmScenario::load(&dir().join(f)).unwrap();
+        let t = run_arm(&s).unwrap();
+        ArmSummary::new(&s, &t)
+    };
+    let ks0 = run("paper-ks0-urdf.toml");
+    println!("{}", ks0.human_line());
+    assert!(ks0.completed);
+    assert_eq!(ks0.joint_limit_violation_ticks, 0);
+    assert!(ks0.max_error_late_m <= 1.5 * 0.090e-3, "{}", ks0.max_error_late_m);
+    // With k_s = 2 the sub-task keeps beta 6.8x higher (0.5416 against 0.0798).
+    assert!(ks0.min_beta_after_settle <= 1.5 * 0.0798, "{}", ks0.min_beta_after_settle);
+    assert!(ks0.min_beta_after_settle > 0.0);
+}
