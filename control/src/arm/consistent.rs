@@ -17,6 +17,9 @@
 //! `[m, h_x, h_y, h_z, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]` at 10 i, joint i's viscous
 //! coefficient at 10 n + i.
 
+// The loops index several parallel per-link arrays by the link number.
+#![allow(clippy::needless_range_loop)]
+
 use crate::projection::ProjectionFault;
 use nalgebra::{Cholesky, DMatrix, DVector, Matrix4};
 use rtarm_model::chain::{pseudo_inertia, LinkParams, LINK_PARAMS};

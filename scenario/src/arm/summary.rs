@@ -1,5 +1,8 @@
 //! summary.json of an arm scenario: the outcome figures a user compares runs by.
 
+// The loops index several parallel per-link arrays by the link number.
+#![allow(clippy::needless_range_loop)]
+
 use super::file::LoadedArmScenario;
 use super::run::ArmTrace;
 use serde::{Deserialize, Serialize};
