@@ -87,6 +87,9 @@ pub struct ArmController {
     /// G^T = W Gamma (n x p) and K^T = S^-1 G^T (the RLS gain, transposed).
     gt: DMatrix<f64>,
     kt: DMatrix<f64>,
+    /// W^T and K (p x n): the same numbers as W and K^T, laid out for contiguous columns.
+    wt: DMatrix<f64>,
+    k: DMatrix<f64>,
     zn: DVector<f64>,
     yv: DVector<f64>,
     ws: Workspace,
@@ -194,6 +197,8 @@ impl ArmController {
             w: DMatrix::zeros(n, p),
             gt: DMatrix::zeros(n, p),
             kt: DMatrix::zeros(n, p),
+            wt: DMatrix::zeros(p, n),
+            k: DMatrix::zeros(p, n),
             zn: DVector::zeros(n),
             yv: DVector::zeros(n),
             ws,
@@ -438,18 +443,21 @@ impl ArmController {
         let t_step = self.period_s;
         let (mut projection_active, mut projection_newton_steps) = (false, 0);
         if self.cfg.estimator.adapt {
-            // G^T = W Gamma (gemm would allocate packing buffers): on the column-major
-            // storage, column c of G^T accumulates W's column k times Gamma[k, c].
+            // W^T (p x n, column r = row r of W, contiguous), then G^T = W Gamma with
+            // G^T[r, c] = <W^T[:, r], Gamma[:, c]>: contiguous dot products of length p
+            // (gemm would allocate packing buffers).
             {
-                let (w, gam, gt) = (self.w.as_slice(), self.gamma.as_slice(), self.gt.as_mut_slice());
+                let (w, wt) = (self.w.as_slice(), self.wt.as_mut_slice());
                 for c in 0..p {
-                    let out = &mut gt[c * n..(c + 1) * n];
-                    out.fill(0.0);
-                    for k in 0..p {
-                        let g = gam[c * p + k];
-                        for (o, &wv) in out.iter_mut().zip(&w[k * n..(k + 1) * n]) {
-                            *o += wv * g;
-                        }
+                    for r in 0..n {
+                        wt[r * p + c] = w[c * n + r];
+                    }
+                }
+                let (wt, gam, gt) = (self.wt.as_slice(), self.gamma.as_slice(), self.gt.as_mut_slice());
+                for c in 0..p {
+                    let gc = &gam[c * p..(c + 1) * p];
+                    for r in 0..n {
+                        gt[c * n + r] = dot(&wt[r * p..(r + 1) * p], gc);
                     }
                 }
             }
@@ -478,27 +486,34 @@ impl ArmController {
             }
             self.pi_next.copy_from(&self.pi_hat);
             self.pi_next.gemv_tr(1.0, &self.kt, &self.zn, 1.0);
-            // Gamma -= K G^T (= G S^-1 G^T, symmetric) and Gamma^-1 += T W^T W, on the upper
-            // triangle and mirrored, so both stay exactly symmetric. Columns of K^T, G^T and W
-            // are contiguous n-vectors.
+            // Gamma -= K G^T (= G S^-1 G^T, symmetric) and Gamma^-1 += T W^T W, column by
+            // column on the upper triangle as axpys over contiguous columns of K (p x n) and
+            // W^T, then mirrored, so both stay exactly symmetric.
             {
-                let (kt, gt, w) = (self.kt.as_slice(), self.gt.as_slice(), self.w.as_slice());
+                let (kt, k) = (self.kt.as_slice(), self.k.as_mut_slice());
+                for c in 0..p {
+                    for r in 0..n {
+                        k[r * p + c] = kt[c * n + r];
+                    }
+                }
+                let (k, gt, w, wt) = (self.k.as_slice(), self.gt.as_slice(), self.w.as_slice(), self.wt.as_slice());
                 let (gam, ginv) = (self.gamma.as_mut_slice(), self.gamma_inv.as_mut_slice());
                 for j in 0..p {
-                    let (gj, wj) = (&gt[j * n..(j + 1) * n], &w[j * n..(j + 1) * n]);
-                    for i in 0..=j {
-                        let (ki, wi) = (&kt[i * n..(i + 1) * n], &w[i * n..(i + 1) * n]);
-                        let (mut kg, mut ww) = (0.0, 0.0);
-                        for r in 0..n {
-                            kg += ki[r] * gj[r];
-                            ww += wi[r] * wj[r];
+                    let (gcol, icol) = (&mut gam[j * p..j * p + j + 1], &mut ginv[j * p..j * p + j + 1]);
+                    for r in 0..n {
+                        let (g, wv) = (gt[j * n + r], t_step * w[j * n + r]);
+                        for (x, &kv) in gcol.iter_mut().zip(&k[r * p..r * p + j + 1]) {
+                            *x -= kv * g;
                         }
-                        let g = gam[j * p + i] - kg;
-                        gam[j * p + i] = g;
-                        gam[i * p + j] = g;
-                        let h = ginv[j * p + i] + t_step * ww;
-                        ginv[j * p + i] = h;
-                        ginv[i * p + j] = h;
+                        for (x, &wr) in icol.iter_mut().zip(&wt[r * p..r * p + j + 1]) {
+                            *x += wr * wv;
+                        }
+                    }
+                }
+                for j in 0..p {
+                    for i in 0..j {
+                        gam[i * p + j] = gam[j * p + i];
+                        ginv[i * p + j] = ginv[j * p + i];
                     }
                 }
             }
@@ -648,4 +663,21 @@ impl ArmController {
     fn project(&mut self) -> Result<u32, ControlFault> {
         self.set.project_active(&self.pi_next, &self.gamma, &self.gamma_inv, &self.pi_hat, &mut self.ws).map_err(ControlFault::Projection)
     }
+}
+
+/// <a, b> with four partial sums (independent accumulators the compiler can vectorise).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
 }
