@@ -108,13 +108,6 @@ impl PseudoInertiaSet {
             && (0..self.n).all(|i| x[LINK_PARAMS * self.n + i] > 0.0)
     }
 
-    /// Smallest eigenvalue of any `J_i - E` and smallest friction: both > 0 inside.
-    pub fn min_slack(&self, x: &DVector<f64>) -> (f64, f64) {
-        let s = (0..self.n).map(|i| self.slack(x, i).symmetric_eigenvalues().min()).fold(f64::INFINITY, f64::min);
-        let f = (0..self.n).map(|i| x[LINK_PARAMS * self.n + i]).fold(f64::INFINITY, f64::min);
-        (s, f)
-    }
-
     /// Smallest eigenvalue of any `J_i - E` relative to that link's `tr(J_i)`,
     /// and of any friction relative to 1 N m s.
     fn thinnest_relative_slack(&self, x: &DVector<f64>) -> f64 {

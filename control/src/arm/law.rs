@@ -245,10 +245,6 @@ impl ArmController {
     pub fn tau_f(&self) -> &JVec {
         &self.tau_f
     }
-    /// Y_f of the last tick (n x p).
-    pub fn filtered_regressor(&self) -> &DMatrix<f64> {
-        &self.y_f
-    }
     pub fn task_dims(&self) -> usize {
         self.m
     }
@@ -259,20 +255,6 @@ impl ArmController {
             f[full_col(self.n, k)] = c[k];
         }
         f
-    }
-
-    /// The task point's position and velocity (rows past m zero): what a
-    /// driver that measures x reports (Section 2); for plants and tests.
-    pub fn task_point(&self, q: &JVec, qd: &JVec) -> (Vector3<f64>, Vector3<f64>) {
-        let x = self.chain.point_position(q, &self.offset);
-        let xd = self.chain.point_jacobian(q, &self.offset) * qd;
-        let mut a = Vector3::zeros();
-        let mut b = Vector3::zeros();
-        for i in 0..self.m {
-            a[i] = x[i];
-            b[i] = xd[i];
-        }
-        (a, b)
     }
 
     /// x_d, xdot_d, xddot_d at time t since t0.
