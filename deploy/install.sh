@@ -54,7 +54,7 @@ fi
 here=$(cd "$(dirname "$0")" && pwd)
 repo=$(cd "$here/.." && pwd)
 bin_src=${bin_src:-$repo/target/release}
-for b in rtarm-daemon rtarm-plant-sim rtarm; do
+for b in rtarm-daemon rtarm-plant-sim rtarm rtarm-bridge; do
     if [ ! -x "$bin_src/$b" ]; then
         echo "install.sh: $bin_src/$b is missing: build first (cargo build --release --locked)" >&2
         exit 1
@@ -133,7 +133,7 @@ install_unit() {
 }
 
 echo "binaries -> $bin_dir"
-for b in rtarm-daemon rtarm-plant-sim rtarm; do
+for b in rtarm-daemon rtarm-plant-sim rtarm rtarm-bridge; do
     install_file "$bin_src/$b" "$bin_dir/$b" 0755
 done
 
@@ -143,7 +143,7 @@ install_config "$here/config/plant-sim.toml" "$etc_dir/plant-sim.toml"
 install_iceoryx2_config "$here/iceoryx2/iceoryx2.toml" "$etc_dir/iceoryx2.toml"
 
 echo "units -> $unit_dir"
-for u in rtarm-daemon.service rtarm-plant-sim.service rtarm-record.service rtarm.target; do
+for u in rtarm-daemon.service rtarm-plant-sim.service rtarm-record.service rtarm-bridge.service rtarm.target; do
     install_unit "$here/systemd/$u"
 done
 

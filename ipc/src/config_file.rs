@@ -109,3 +109,48 @@ pub fn read_config_text(path: &Path) -> Result<String, ReadError> {
     }
     String::from_utf8(bytes).map_err(|e| ReadError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))
 }
+
+/// The `[ipc]` section of a daemon or plant config, the rest of the file ignored: how the
+/// tools that join a running instance (`rtarm record`, `rtarm-bridge`) take its instance and
+/// iceoryx2 domain from the daemon's own config file.
+#[derive(Debug, serde::Deserialize)]
+pub struct IpcSection {
+    #[serde(default)]
+    pub ipc: crate::IpcConfig,
+}
+
+impl ConfigFile for IpcSection {
+    const WHAT: &'static str = "config";
+    type Invalid = crate::IpcConfigError;
+    fn validate(&self) -> Result<(), Self::Invalid> {
+        self.ipc.validate().map(|_| ())
+    }
+}
+
+/// The instance and iceoryx2 domain a tool joins (`rtarm record`, `rtarm-bridge`): the
+/// `[ipc]` section of `config` (the daemon's file; without one, the default instance in the
+/// user's root of `rtarm run`), then each of `instance`, `root`, `prefix` that is given
+/// overrides it.
+pub fn joined_domain(
+    config: Option<&Path>,
+    instance: Option<&str>,
+    root: Option<&Path>,
+    prefix: Option<&str>,
+) -> Result<crate::IpcConfig, Box<dyn std::error::Error + Send + Sync>> {
+    let mut ipc = match config {
+        // The project's one config loader (a regular file of at most 1 MiB, every error naming
+        // the file; [ipc] validated); the file's other sections are not the tool's business.
+        Some(path) => IpcSection::load(path)?.ipc,
+        None => crate::IpcConfig { iceoryx2_root: Some(crate::domain_check::user_root()?), ..crate::IpcConfig::default() },
+    };
+    if let Some(i) = instance {
+        ipc.instance = i.to_string();
+    }
+    if let Some(r) = root {
+        ipc.iceoryx2_root = Some(r.to_path_buf());
+    }
+    if let Some(p) = prefix {
+        ipc.iceoryx2_prefix = Some(p.to_string());
+    }
+    Ok(ipc)
+}

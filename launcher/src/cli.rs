@@ -136,21 +136,6 @@ struct RecordArgs {
     one_run: bool,
 }
 
-/// The `[ipc]` section of a daemon or plant config, the rest of the file ignored.
-#[derive(serde::Deserialize)]
-struct IpcSection {
-    #[serde(default)]
-    ipc: IpcConfig,
-}
-
-impl rtarm_ipc::config_file::ConfigFile for IpcSection {
-    const WHAT: &'static str = "config";
-    type Invalid = rtarm_ipc::IpcConfigError;
-    fn validate(&self) -> Result<(), Self::Invalid> {
-        self.ipc.validate().map(|_| ())
-    }
-}
-
 fn record(a: &RecordArgs) -> anyhow::Result<()> {
     let secs = |name: &str, v: Option<f64>| -> anyhow::Result<Option<std::time::Duration>> {
         match v {
@@ -162,21 +147,8 @@ fn record(a: &RecordArgs) -> anyhow::Result<()> {
     if a.rotate_mb == Some(0) {
         anyhow::bail!("--rotate-mb 0: must be at least 1 MB");
     }
-    let mut ipc = match &a.config {
-        // The project's one config loader (a regular file of at most 1 MiB, every error naming
-        // the file; [ipc] validated); the file's other sections are not the recorder's business.
-        Some(path) => <IpcSection as rtarm_ipc::config_file::ConfigFile>::load(path)?.ipc,
-        None => IpcConfig { iceoryx2_root: Some(rtarm_ipc::domain_check::user_root()?), ..IpcConfig::default() },
-    };
-    if let Some(i) = &a.instance {
-        ipc.instance = i.clone();
-    }
-    if let Some(r) = &a.iceoryx2_root {
-        ipc.iceoryx2_root = Some(r.clone());
-    }
-    if let Some(p) = &a.iceoryx2_prefix {
-        ipc.iceoryx2_prefix = Some(p.clone());
-    }
+    let ipc = rtarm_ipc::config_file::joined_domain(a.config.as_deref(), a.instance.as_deref(), a.iceoryx2_root.as_deref(), a.iceoryx2_prefix.as_deref())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     rtarm_ipc::shutdown::install()?;
     let o = rtarm_scenario::record::RecordOptions {
         ipc,

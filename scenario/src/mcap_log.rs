@@ -85,7 +85,8 @@ pub fn joint_names() -> Vec<String> {
     (1..=N_JOINTS).map(|i| format!("joint{i}")).collect()
 }
 
-fn joint_state(t: &Telemetry, time_ns: u64) -> JointState {
+/// The `sensor_msgs/msg/JointState` of one tick (θ, θ̇, τ), stamped `time_ns` (ns since the epoch).
+pub fn joint_state(t: &Telemetry, time_ns: u64) -> JointState {
     JointState {
         header: StdHeader { stamp: ros_time(time_ns), frame_id: String::new() },
         name: joint_names(),

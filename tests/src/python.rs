@@ -125,7 +125,7 @@ fn ensure_venv(target: &Path) -> Result<PathBuf, String> {
         .arg(test_requirements()))?;
     // The environment must do what the tests need: import the binding and the driver.
     let check = format!(
-        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant, pinocchio, mcap, mcap_ros2.decoder; print('iceoryx2, rtarm_plant, pinocchio and mcap import')",
+        "import sys; sys.path.insert(0, {:?}); import iceoryx2, rtarm_plant, pinocchio, mcap, mcap_ros2.decoder, zenoh; print('iceoryx2, rtarm_plant, pinocchio, mcap and zenoh import')",
         driver_script().parent().unwrap().display().to_string()
     );
     log += &run(Command::new(tmp.join("bin/python")).env("PYTHONDONTWRITEBYTECODE", "1").arg("-c").arg(&check))?;

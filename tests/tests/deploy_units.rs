@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const DEPLOY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy");
-const UNITS: [&str; 4] = ["rtarm-daemon.service", "rtarm-plant-sim.service", "rtarm-record.service", "rtarm.target"];
+const UNITS: [&str; 5] = ["rtarm-daemon.service", "rtarm-plant-sim.service", "rtarm-record.service", "rtarm-bridge.service", "rtarm.target"];
 
 /// A unit file as (section, key, value) triples, in order; comments and blank lines dropped.
 fn parse_unit(text: &str) -> Vec<(String, String, String)> {
@@ -224,7 +224,8 @@ fn units_pass_systemd_analyze_verify() {
         text = text
             .replace("ExecStart=/usr/local/bin/rtarm-daemon ", &format!("ExecStart={} ", daemon_bin.display()))
             .replace("ExecStart=/usr/local/bin/rtarm-plant-sim ", &format!("ExecStart={} ", plant_bin.display()))
-            .replace("ExecStart=/usr/local/bin/rtarm ", &format!("ExecStart={} ", daemon_bin.with_file_name("rtarm").display()));
+            .replace("ExecStart=/usr/local/bin/rtarm ", &format!("ExecStart={} ", daemon_bin.with_file_name("rtarm").display()))
+            .replace("ExecStart=/usr/local/bin/rtarm-bridge ", &format!("ExecStart={} ", daemon_bin.with_file_name("rtarm-bridge").display()));
         if substitute_user {
             text = text.replace("User=rtarm\n", "User=root\n").replace("Group=rtarm\n", "Group=root\n");
         }
@@ -247,7 +248,7 @@ fn units_pass_systemd_analyze_verify() {
     assert!(out.status.success(), "systemd-analyze verify failed:\n{text}");
 
     // The hardening as systemd rates it (offline): "OK" or better.
-    for name in ["rtarm-daemon.service", "rtarm-plant-sim.service", "rtarm-record.service"] {
+    for name in ["rtarm-daemon.service", "rtarm-plant-sim.service", "rtarm-record.service", "rtarm-bridge.service"] {
         let out = Command::new(&analyze).args(["security", "--offline=yes", "--no-pager"]).arg(dir.path().join(name)).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
         let line = text.lines().find(|l| l.contains("Overall exposure level")).unwrap_or_else(|| {
@@ -431,12 +432,14 @@ fn install_sh_is_idempotent_keeps_edited_configs_and_enables_nothing() {
         "usr/local/bin/rtarm-daemon",
         "usr/local/bin/rtarm-plant-sim",
         "usr/local/bin/rtarm",
+        "usr/local/bin/rtarm-bridge",
         "etc/rtarm/daemon.toml",
         "etc/rtarm/plant-sim.toml",
         "etc/rtarm/iceoryx2.toml",
         "etc/systemd/system/rtarm-daemon.service",
         "etc/systemd/system/rtarm-plant-sim.service",
         "etc/systemd/system/rtarm-record.service",
+        "etc/systemd/system/rtarm-bridge.service",
         "etc/systemd/system/rtarm.target",
         "etc/sysusers.d/rtarm.conf",
     ]
