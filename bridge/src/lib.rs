@@ -25,6 +25,7 @@
 //! on the endpoints it is given (default `tcp/127.0.0.1:7447`, loopback) and connects only
 //! to the ones it is told.
 
+pub mod client;
 pub mod params;
 pub mod status;
 
@@ -193,7 +194,7 @@ pub struct BridgeReport {
     pub param_queries: u64,
 }
 
-fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
+pub(crate) fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error + '_ {
     move |e| anyhow!("{what}: {e}")
 }
 

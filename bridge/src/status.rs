@@ -182,6 +182,32 @@ impl Window {
     }
 }
 
+/// The status of one second of an instance's telemetry, watched from here (`rtarm status`
+/// without `--remote`): a subscriber of its own for that second, left at once at a FINAL message
+/// (the controller waits for its telemetry subscribers before it exits).
+pub fn local_status(ipc: &rtarm_ipc::IpcConfig, instance: &rtarm_protocol::Instance) -> anyhow::Result<Status> {
+    use rtarm_ipc::{Inbox, PubSubSettings, WakeStrategy};
+    let node = rtarm_ipc::open_node(ipc, "rtarm-status")?;
+    let inbox = Inbox::<Telemetry>::open(&node, &instance.telemetry_service(), None, PubSubSettings::TELEMETRY, WakeStrategy::Spin, 0)?;
+    let mut w = Window::new(instance.as_str());
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(1);
+    let mut next: Option<u64> = None;
+    while std::time::Instant::now() < end {
+        match inbox.try_recv()? {
+            Some(m) => {
+                let gap = next.map_or(0, |n| m.header.seq.saturating_sub(n));
+                next = Some(m.header.seq + 1);
+                w.add(&m, gap);
+                if m.flags & telemetry_flags::FINAL != 0 {
+                    break;
+                }
+            }
+            None => std::thread::sleep(std::time::Duration::from_millis(1)),
+        }
+    }
+    Ok(w.take(true))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

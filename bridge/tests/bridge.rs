@@ -288,3 +288,74 @@ fn a_bridge_killed_mid_run_changes_nothing_for_the_controller_and_a_new_one_resu
     rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
     d.assert_no_residue();
 }
+
+#[test]
+fn rtarm_param_and_status_reach_the_instance_through_the_bridge_as_they_do_locally() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let d = Domain::new("bridge_cli");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut bridge = start_bridge(&d, &endpoint, &["--allow-param-set"], "bridge.log");
+    std::thread::sleep(Duration::from_millis(1500)); // up before the run starts
+    let rtarm = rtarm_scenario::ipc_run::locate_binary("RTARM_BIN", "rtarm").expect("rtarm is built");
+    let root = d.root.path().to_str().unwrap().to_string();
+    let local = ["--instance", &d.instance, "--iceoryx2-root", &root, "--iceoryx2-prefix", &d.prefix];
+    let remote = ["--instance", &d.instance, "--remote", &endpoint];
+    let mut outs = Vec::new();
+    // The six commands take about 4 s (two of them watch one second each): the run lasts 8 s.
+    let (frames, mut daemon, mut plant) = run_paper(&d, 8.0, |_| {
+        let run = |args: Vec<&str>| Command::new(&rtarm).args(&args).stdin(Stdio::null()).output().unwrap();
+        outs.push(run([&["status"][..], &remote[2..], &remote[..2]].concat()));
+        outs.push(run([&["param"][..], &remote[..], &["set", "k-s=50"]].concat()));
+        outs.push(run([&["param"][..], &remote[..], &["set", "k-s=0.5"]].concat()));
+        outs.push(run([&["status"][..], &local[..]].concat()));
+        outs.push(run([&["param"][..], &local[..], &["set", "k-s=50"]].concat()));
+        outs.push(run([&["param"][..], &remote[..], &["get"]].concat()));
+    });
+    let (ds, ps) = (daemon.wait(Duration::from_secs(20)), plant.wait(Duration::from_secs(20)));
+    bridge.signal(15);
+    let bst = bridge.wait(Duration::from_secs(20));
+    let text = |o: &std::process::Output| format!("exit {}\nstdout:\n{}\nstderr:\n{}", o.status, String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let all: Vec<String> = outs.iter().map(text).collect();
+    let logs = format!("daemon:\n{}\nbridge:\n{}\ncommands:\n{}", daemon.log_text(), bridge.log_text(), all.join("\n---\n"));
+    assert!(ds.success() && ps.success() && bst.success(), "{logs}");
+    drop((daemon, plant, bridge));
+    rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
+    d.assert_no_residue();
+    assert_eq!(outs.len(), 6, "{logs}");
+    let stdout = |i: usize| String::from_utf8_lossy(&outs[i].stdout).into_owned();
+    let stderr = |i: usize| String::from_utf8_lossy(&outs[i].stderr).into_owned();
+
+    // Status, through the bridge and computed locally: one second of a 1 kHz run.
+    for i in [0, 3] {
+        assert!(outs[i].status.success(), "{}", all[i]);
+        let s: Value = serde_json::from_str(&stdout(i)).unwrap_or_else(|e| panic!("{e}: {}", all[i]));
+        assert_eq!(s["instance"], d.instance.as_str(), "{}", all[i]);
+        // About 1000: messages are counted on receipt over one second of the reader's wall
+        // clock, so a reader that was descheduled counts a few hundred early or late.
+        let n = s["messages"].as_u64().unwrap();
+        assert!((500..=1500).contains(&n), "{n} messages in one second: {}", all[i]);
+        assert_eq!(s["gaps"], 0, "{}", all[i]);
+        assert!(s["compute_ns"]["p50"].as_u64().unwrap() > 0, "{}", all[i]);
+    }
+    // A refused set: exit 1 with the controller's reason, remote as local.
+    let reason = "the controller refused the change (rejected): k-s = 50 is out of range: must lie in [0, 20] (live-params.k-s)";
+    for i in [1, 4] {
+        assert_eq!(outs[i].status.code(), Some(1), "{}", all[i]);
+        assert!(stderr(i).contains(reason), "{}", all[i]);
+    }
+    // Printed alike: the gains other than k-s (which the accepted set changed in between).
+    let rows = |s: String| s.lines().filter(|l| l.starts_with("  ") && !l.trim_start().starts_with("k-s")).map(str::to_string).collect::<Vec<_>>();
+    assert_eq!(rows(stdout(1)), rows(stdout(4)), "remote and local print the gains alike");
+    assert_eq!(rows(stdout(1)).len(), 5);
+    // An accepted set through the bridge takes effect on the tick it names.
+    assert!(outs[2].status.success(), "{}", all[2]);
+    let first = stdout(2).lines().next().unwrap_or_default().to_string();
+    let from: usize = first
+        .strip_prefix("revision 1 (effective from controller tick ")
+        .and_then(|r| r.strip_suffix(')'))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{}", all[2]));
+    assert_eq!((frames[from - 1].param_revision, frames[from].param_revision), (0, 1));
+    let get = stdout(5);
+    assert!(get.starts_with("revision 1 ") && get.lines().any(|l| l.trim_start().starts_with("k-s") && l.contains(" 0.5 ")), "{}", all[5]);
+}

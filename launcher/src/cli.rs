@@ -101,6 +101,10 @@ enum Command {
     /// controller discards what a slow recorder misses; the recorder counts those gaps).
     /// Stops on SIGINT/SIGTERM, after --duration-s or, with --one-run, at the end of a run.
     Record(RecordArgs),
+    /// Print a running instance's status as JSON (ticks, gaps, deadline misses, faults, real-time
+    /// grants, latency percentiles): from one second of its telemetry here, or with --remote from
+    /// its rtarm-bridge's status stream (docs/remote.md).
+    Status(StatusArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -180,6 +184,49 @@ struct ParamArgs {
     /// How long to wait for the controller and its answer, ms.
     #[arg(long, default_value_t = 2000, global = true)]
     timeout_ms: u64,
+    /// Ask through the instance's rtarm-bridge at this Zenoh endpoint (tcp/HOST:PORT,
+    /// docs/remote.md) instead of the local iceoryx2 domain.
+    #[arg(long, value_name = "ENDPOINT", global = true)]
+    remote: Option<String>,
+}
+
+#[derive(clap::Args, Debug)]
+struct StatusArgs {
+    /// Read the status stream of the instance's rtarm-bridge at this Zenoh endpoint
+    /// (tcp/HOST:PORT, docs/remote.md) instead of the local telemetry.
+    #[arg(long, value_name = "ENDPOINT")]
+    remote: Option<String>,
+    /// Take the instance and the iceoryx2 domain from the [ipc] section of this config file.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Instance name (default: rtarm, or the config's).
+    #[arg(long)]
+    instance: Option<String>,
+    /// iceoryx2 root path of the controller's domain (local status).
+    #[arg(long, value_name = "DIR")]
+    iceoryx2_root: Option<PathBuf>,
+    /// iceoryx2 file prefix of the controller's domain (local status).
+    #[arg(long)]
+    iceoryx2_prefix: Option<String>,
+    /// How long to wait for the bridge's next status message (--remote), ms. The local status
+    /// watches one second of telemetry.
+    #[arg(long, default_value_t = 3000)]
+    timeout_ms: u64,
+}
+
+/// `rtarm status`: one status message as JSON — the bridge's (`--remote`), or computed here
+/// from one second of the local telemetry, with the bridge's own code.
+fn status(a: &StatusArgs) -> anyhow::Result<()> {
+    let timeout = std::time::Duration::from_millis(a.timeout_ms);
+    let ipc = rtarm_ipc::config_file::joined_domain(a.config.as_deref(), a.instance.as_deref(), a.iceoryx2_root.as_deref(), a.iceoryx2_prefix.as_deref())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let instance = ipc.validate().context("ipc settings")?;
+    let s = match &a.remote {
+        Some(endpoint) => rtarm_bridge::client::remote_status(endpoint, &instance, timeout)?,
+        None => serde_json::to_value(rtarm_bridge::status::local_status(&ipc, &instance)?)?,
+    };
+    println!("{}", serde_json::to_string_pretty(&s)?);
+    Ok(())
 }
 
 #[derive(Subcommand, Debug)]
@@ -207,7 +254,11 @@ fn param(a: &ParamArgs) -> anyhow::Result<()> {
         ParamAction::Get => Vec::new(),
         ParamAction::Set { changes } => crate::param_cmd::parse_changes(changes)?,
     };
-    crate::param_cmd::run(&ipc, &changes, std::time::Duration::from_millis(a.timeout_ms))
+    let timeout = std::time::Duration::from_millis(a.timeout_ms);
+    match &a.remote {
+        Some(endpoint) => crate::param_cmd::run_remote(endpoint, &a.instance, &changes, timeout),
+        None => crate::param_cmd::run(&ipc, &changes, timeout),
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -330,6 +381,7 @@ pub fn main() -> ExitCode {
         Command::Conformance(args) => return conformance_cmd(args),
         Command::Param(a) => param(a).map(|()| Outcome::Completed),
         Command::Record(a) => record(a).map(|()| Outcome::Completed),
+        Command::Status(a) => status(a).map(|()| Outcome::Completed),
     };
     match result {
         Ok(Outcome::Completed) => ExitCode::SUCCESS,

@@ -70,3 +70,33 @@ pub fn run(ipc: &IpcConfig, changes: &[(usize, f64)], timeout: Duration) -> anyh
         }
     }
 }
+
+/// `rtarm param --remote ENDPOINT`: the same request through the instance's bridge
+/// (docs/remote.md), printed as the local command prints it; a refusal by the controller is an
+/// error with its reason, as locally, and so is a request the bridge did not forward.
+pub fn run_remote(endpoint: &str, instance: &str, changes: &[(usize, f64)], timeout: Duration) -> anyhow::Result<()> {
+    let instance = Instance::new(instance)?;
+    let a = rtarm_bridge::client::remote_param(endpoint, &instance, changes, timeout)?;
+    print!("{}", format_answer(&a)?);
+    match a["status"].as_str() {
+        Some("accepted") => Ok(()),
+        Some(kind) => bail!("the controller refused the change ({kind}): {}", a["reason"].as_str().unwrap_or("")),
+        None => bail!("the bridge's answer has no status: {a}"),
+    }
+}
+
+/// [`format_response`] of a bridge's JSON answer (`rtarm_bridge::params::Answer`).
+pub fn format_answer(a: &serde_json::Value) -> anyhow::Result<String> {
+    let num = |v: &serde_json::Value, what: &str| v.as_f64().with_context(|| format!("the bridge's answer has no number {what}: {a}"));
+    let mut s = format!(
+        "revision {} (effective from controller tick {})\n",
+        a["revision"].as_u64().context("the bridge's answer has no revision")?,
+        a["effective_tick"].as_u64().context("the bridge's answer has no effective_tick")?
+    );
+    for (i, name) in gain::NAMES.iter().enumerate() {
+        let value = num(&a["gains"][name], name)?;
+        let bounds = if i == gain::ALPHA { "fixed while running".to_string() } else { format!("[{}, {}]", num(&a["min"][name], name)?, num(&a["max"][name], name)?) };
+        s.push_str(&format!("  {:<7} {:>10}   live bounds {bounds}\n", name, value));
+    }
+    Ok(s)
+}
