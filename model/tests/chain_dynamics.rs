@@ -153,3 +153,37 @@ fn gravity_is_configurable() {
     c.set_gravity(Vector3::zeros());
     assert!(c.gravity_torque(&q).norm() == 0.0);
 }
+
+/// The gravity torque is the gradient of the potential energy V(q) = -sum_i m_i g . c_i(q)
+/// (c_i: link i's centre of mass in the base frame), for a gravity vector with all three
+/// components (the default has only z: a sign slip in x or y would go unseen). Central
+/// differences with step 1e-6 rad: error ~1e-9 N m relative to the torque's size.
+#[test]
+fn gravity_torque_is_the_gradient_of_the_potential_energy_for_any_gravity_direction() {
+    for c in [panda(), mixed()] {
+        let mut c = c;
+        let g = Vector3::new(2.3, -4.1, -8.2);
+        c.set_gravity(g);
+        let n = c.n();
+        let energy = |q: &JVec| -> f64 {
+            let frames = c.forward_kinematics(q);
+            (0..n).map(|i| {
+                let b = &c.joints()[i].inertia;
+                -b.mass * g.dot(&(frames[i] * nalgebra::Point3::from(b.com)).coords)
+            }).sum()
+        };
+        let mut rng = Rng(11);
+        for _ in 0..20 {
+            let q = rng.vec(n, 1.5);
+            let tau = c.gravity_torque(&q);
+            let h = 1e-6;
+            for k in 0..n {
+                let (mut qp, mut qm) = (q, q);
+                qp[k] += h;
+                qm[k] -= h;
+                let d = (energy(&qp) - energy(&qm)) / (2.0 * h);
+                assert!((tau[k] - d).abs() <= 1e-6 * (1.0 + tau.norm()), "joint {k}: tau_g {} against dV/dq {d}", tau[k]);
+            }
+        }
+    }
+}

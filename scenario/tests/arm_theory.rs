@@ -252,6 +252,31 @@ fn manipulability_gradient_and_sub_task() {
         let fd = (law.manipulability(&(q + e)).unwrap().0 - law.manipulability(&(q - e)).unwrap().0) / 2e-6;
         assert!((fd - g[k]).abs() <= 1e-8 * b0.max(g.amax()), "d beta/dq_{k}: {} vs {fd}", g[k]);
     }
+    // Eqs. (49), (52) at the first tick from rest: the filters start at 0, so z = 0 exactly
+    // and p = (I - J+J) g with g = -k_s y_a J_s^T = k_s k_y y_a^2 grad beta (Eqs. 56, 58; Remark 7).
+    {
+        let mut s = panda(1000.0, 1.0, false);
+        s.scenario.controller.subtask = SubtaskConfig::Manipulability;
+        let cfg = s.scenario.controller.clone();
+        let mut law = ArmController::new(cfg.clone(), s.chain.clone(), None).unwrap();
+        let offset = nalgebra::Vector3::from(cfg.task.offset_m);
+        let x = s.chain.point_position(&q, &offset);
+        let st = rtarm_control::arm::ArmStateN { q, qd: rtarm_model::chain::JVec::zeros(), x, x_dot: nalgebra::Vector3::zeros() };
+        let (_, tel) = law.step(0.0, &st).unwrap();
+        let (gn, m) = (cfg.gains, 3);
+        let y_a = (-gn.k_y * b0).exp();
+        let want_g = g * (gn.k_s * gn.k_y * y_a * y_a);
+        let j3 = s.chain.point_jacobian(&q, &offset);
+        let j = nalgebra::DMatrix::from_fn(m, 7, |r, c| j3[(r, c)]);
+        let jp = j.transpose() * (&j * j.transpose()).try_inverse().unwrap();
+        let null = nalgebra::DMatrix::<f64>::identity(7, 7) - &jp * &j;
+        let want_p = &null * nalgebra::DVector::from_fn(7, |i, _| want_g[i]);
+        assert_eq!(tel.z.norm(), 0.0, "fresh filters");
+        for i in 0..7 {
+            assert!((tel.p[i] - want_p[i]).abs() <= 1e-12 * want_p.amax().max(1e-12), "p_{i}: {} vs {}", tel.p[i], want_p[i]);
+        }
+        assert!(want_p.amax() > 1e-6, "a non-trivial check: {want_p}");
+    }
     let stats = |sub: SubtaskConfig| {
         let mut s = panda(1000.0, 15.0, false);
         s.scenario.controller.subtask = sub;

@@ -245,9 +245,6 @@ impl ArmController {
     pub fn tau_f(&self) -> &JVec {
         &self.tau_f
     }
-    pub fn task_dims(&self) -> usize {
-        self.m
-    }
 
     fn expand(&self, c: &DVector<f64>) -> ParamVec {
         let mut f = ParamVec::zeros();
