@@ -282,8 +282,10 @@ fn a_bridge_killed_mid_run_changes_nothing_for_the_controller_and_a_new_one_resu
         .lines()
         .find_map(|l| l.strip_prefix("bridged ").and_then(|r| r.split_whitespace().next()).and_then(|v| v.parse().ok()))
         .unwrap_or_else(|| panic!("no report:\n{text}"));
-    assert!(n > 1000 && n < 2001, "the second bridge bridged {n} messages\n{text}");
-    assert!(text.contains("of 1 run(s)"), "it saw the run's FINAL message\n{text}");
+    // It started after tick 1000 and bridged from its first message to FINAL without a gap
+    // (how soon it was up depends on the machine's load).
+    assert!(n > 0 && n < 2001, "the second bridge bridged {n} messages\n{text}");
+    assert!(text.contains("of 1 run(s); 0 missed (gaps)"), "it saw the run's FINAL message, missing nothing\n{text}");
     drop((daemon, plant, first, second));
     rtarm_ipc::cleanup_domain(&d.ipc()).unwrap();
     d.assert_no_residue();
