@@ -26,6 +26,7 @@
 //! to the ones it is told.
 
 pub mod client;
+pub mod join;
 pub mod params;
 pub mod status;
 

@@ -16,19 +16,8 @@ use std::time::Duration;
     about = "Publish a running rtarm instance's telemetry and status on Zenoh and serve its parameters (docs/remote.md); never part of the controller's process"
 )]
 struct Args {
-    /// Take the instance and the iceoryx2 domain from the [ipc] section of this config file
-    /// (the daemon's, e.g. /etc/rtarm/daemon.toml); the flags below override it.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// iceoryx2 instance prefix of the controller's services (default: rtarm).
-    #[arg(long)]
-    instance: Option<String>,
-    /// iceoryx2 root path of the controller's domain (default: that of `rtarm run`).
-    #[arg(long, value_name = "DIR")]
-    iceoryx2_root: Option<PathBuf>,
-    /// iceoryx2 file prefix of the controller's domain (default: iceoryx2's).
-    #[arg(long)]
-    iceoryx2_prefix: Option<String>,
+    #[command(flatten)]
+    join: rtarm_bridge::join::JoinArgs,
     /// Zenoh endpoint to listen on, repeatable (default: tcp/127.0.0.1:7447, loopback only;
     /// name an interface's address to be reachable from other machines — docs/remote.md,
     /// "Security").
@@ -62,8 +51,7 @@ struct Args {
 }
 
 fn options(a: &Args) -> anyhow::Result<BridgeOptions> {
-    let ipc = rtarm_ipc::config_file::joined_domain(a.config.as_deref(), a.instance.as_deref(), a.iceoryx2_root.as_deref(), a.iceoryx2_prefix.as_deref())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ipc = a.join.domain()?;
     let listen = if a.no_listen {
         Vec::new()
     } else if a.listen.is_empty() {

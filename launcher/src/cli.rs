@@ -112,20 +112,8 @@ struct RecordArgs {
     /// Directory of the MCAP files (<instance>-<unix time>-<index>.mcap), created if missing.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Take the instance and the iceoryx2 domain from the [ipc] section of this config
-    /// file (the daemon's, e.g. /etc/rtarm/daemon.toml); the flags below override it.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// iceoryx2 instance prefix of the controller's services (default: rtarm).
-    #[arg(long)]
-    instance: Option<String>,
-    /// iceoryx2 root path of the controller's domain (default: that of `rtarm run`,
-    /// $XDG_RUNTIME_DIR/rtarm/iceoryx2, else /tmp/rtarm-<uid>/iceoryx2).
-    #[arg(long, value_name = "DIR")]
-    iceoryx2_root: Option<PathBuf>,
-    /// iceoryx2 file prefix of the controller's domain (default: iceoryx2's).
-    #[arg(long)]
-    iceoryx2_prefix: Option<String>,
+    #[command(flatten)]
+    join: rtarm_bridge::join::JoinArgs,
     /// Start a new file after about this many MB of messages (before compression).
     #[arg(long, value_name = "MB")]
     rotate_mb: Option<u64>,
@@ -151,8 +139,7 @@ fn record(a: &RecordArgs) -> anyhow::Result<()> {
     if a.rotate_mb == Some(0) {
         anyhow::bail!("--rotate-mb 0: must be at least 1 MB");
     }
-    let ipc = rtarm_ipc::config_file::joined_domain(a.config.as_deref(), a.instance.as_deref(), a.iceoryx2_root.as_deref(), a.iceoryx2_prefix.as_deref())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ipc = a.join.domain()?;
     rtarm_ipc::shutdown::install()?;
     let o = rtarm_scenario::record::RecordOptions {
         ipc,
@@ -196,18 +183,8 @@ struct StatusArgs {
     /// (tcp/HOST:PORT, docs/remote.md) instead of the local telemetry.
     #[arg(long, value_name = "ENDPOINT")]
     remote: Option<String>,
-    /// Take the instance and the iceoryx2 domain from the [ipc] section of this config file.
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Instance name (default: rtarm, or the config's).
-    #[arg(long)]
-    instance: Option<String>,
-    /// iceoryx2 root path of the controller's domain (local status).
-    #[arg(long, value_name = "DIR")]
-    iceoryx2_root: Option<PathBuf>,
-    /// iceoryx2 file prefix of the controller's domain (local status).
-    #[arg(long)]
-    iceoryx2_prefix: Option<String>,
+    #[command(flatten)]
+    join: rtarm_bridge::join::JoinArgs,
     /// How long to wait for the bridge's next status message (--remote), ms. The local status
     /// watches one second of telemetry.
     #[arg(long, default_value_t = 3000)]
@@ -218,8 +195,7 @@ struct StatusArgs {
 /// from one second of the local telemetry, with the bridge's own code.
 fn status(a: &StatusArgs) -> anyhow::Result<()> {
     let timeout = std::time::Duration::from_millis(a.timeout_ms);
-    let ipc = rtarm_ipc::config_file::joined_domain(a.config.as_deref(), a.instance.as_deref(), a.iceoryx2_root.as_deref(), a.iceoryx2_prefix.as_deref())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ipc = a.join.domain()?;
     let instance = ipc.validate().context("ipc settings")?;
     let s = match &a.remote {
         Some(endpoint) => rtarm_bridge::client::remote_status(endpoint, &instance, timeout)?,
